@@ -1,0 +1,104 @@
+"""One validation helper, one message shape.
+
+Every user-facing check raises :class:`ValueError` or :class:`TypeError` with a
+message of the form::
+
+    The 'N' parameter of sobol_study must be a power of 2 >= 64. Got 100 instead.
+
+Study-file errors are :class:`StudyError` (a :class:`ValueError`) and name the
+file, the key and the allowed values.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from numbers import Integral, Real
+
+__all__ = [
+    "StudyError",
+    "check_choice",
+    "check_positive",
+    "check_nonnegative",
+    "check_power_of_two",
+    "check_int",
+]
+
+
+class StudyError(ValueError):
+    """A study file is invalid. The message names the file and the key."""
+
+    def __init__(self, path, section: str, message: str, key: str | None = None):
+        self.path = str(path)
+        self.section = section
+        self.key = key
+        where = f"[{section}] {key}" if key else f"[{section}]"
+        super().__init__(f"{self.path}: {where} {message}")
+
+
+def _where(name: str, owner: str) -> str:
+    return f"The '{name}' parameter of {owner}"
+
+
+def check_choice(value, allowed: Iterable, name: str, owner: str):
+    """Return ``value`` if it is one of ``allowed``, else raise ``ValueError``."""
+    allowed = list(allowed)
+    if value not in allowed:
+        shown = ", ".join(repr(a) for a in allowed)
+        raise ValueError(
+            f"{_where(name, owner)} must be one of {shown}. Got {value!r} instead."
+        )
+    return value
+
+
+def check_int(value, name: str, owner: str, minimum: int | None = None) -> int:
+    """Return ``value`` as int if integral (and >= ``minimum``)."""
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise TypeError(
+            f"{_where(name, owner)} must be an int. Got {value!r} "
+            f"({type(value).__name__}) instead."
+        )
+    if minimum is not None and value < minimum:
+        raise ValueError(
+            f"{_where(name, owner)} must be an int >= {minimum}. Got {value!r} instead."
+        )
+    return int(value)
+
+
+def _check_real(value, name: str, owner: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise TypeError(
+            f"{_where(name, owner)} must be a number. Got {value!r} "
+            f"({type(value).__name__}) instead."
+        )
+    return float(value)
+
+
+def check_positive(value, name: str, owner: str) -> float:
+    """Return ``value`` as float if it is a finite number > 0."""
+    v = _check_real(value, name, owner)
+    if not v > 0 or v == float("inf"):
+        raise ValueError(f"{_where(name, owner)} must be a finite number > 0. Got {value!r} instead.")
+    return v
+
+
+def check_nonnegative(value, name: str, owner: str) -> float:
+    """Return ``value`` as float if it is a finite number >= 0."""
+    v = _check_real(value, name, owner)
+    if not v >= 0 or v == float("inf"):
+        raise ValueError(f"{_where(name, owner)} must be a finite number >= 0. Got {value!r} instead.")
+    return v
+
+
+def check_power_of_two(value, name: str, owner: str, minimum: int = 2) -> int:
+    """Return ``value`` if it is an int power of two >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise TypeError(
+            f"{_where(name, owner)} must be a power of 2 >= {minimum}. Got {value!r} "
+            f"({type(value).__name__}) instead."
+        )
+    v = int(value)
+    if v < minimum or v & (v - 1):
+        raise ValueError(
+            f"{_where(name, owner)} must be a power of 2 >= {minimum}. Got {value!r} instead."
+        )
+    return v

@@ -1,0 +1,75 @@
+"""Command line: ``kinsens run STUDY.toml``, ``kinsens list``.
+
+Thin: parse, load a validated StudySpec, call the public API, write outputs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ._validation import StudyError
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kinsens", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a study file and write its report folder")
+    r.add_argument("study", help="path of the study file (TOML)")
+    r.add_argument("--out", help="output folder (default: reports/<study name>/)")
+    r.add_argument("--n-jobs", type=int, help="parallel workers (overrides [run] n_jobs; -1 = all cores)")
+    r.add_argument("--backend", choices=["loky", "threading", "sequential", "dask"],
+                   help="joblib backend (overrides [run] backend)")
+    r.add_argument("--scheduler", help="dask.distributed scheduler address, with --backend dask")
+    r.add_argument("--samples", type=int, help="override [analysis] samples (a power of 2)")
+    r.add_argument("--quick", action="store_true", help="reduced sample sizes, for CI and smoke tests")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    sub.add_parser("list", help="registered mechanisms, their error sources, models and methods")
+    return p
+
+
+def _cmd_list() -> int:
+    from .mechanisms import MECHANISMS, MODELS
+    from .study import METHODS
+
+    for key, cls in MECHANISMS.items():
+        print(f"{key}: {cls.__doc__.strip().splitlines()[0]}")
+        for mech in cls.examples():
+            print(f"  example {mech.describe()}")
+            print(f"    outputs: {', '.join(mech.outputs)}")
+            for g in ("linear", "angular"):
+                names = [s.name for s in mech.sources if s.group == g]
+                print(f"    {g} sources ({'mm' if g == 'linear' else 'deg'}): {', '.join(names)}")
+    print(f"models: {', '.join(MODELS)}")
+    print(f"methods: {', '.join(METHODS)}")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from .runner import run_study
+    from .study import load_study
+
+    spec = load_study(args.study)
+    ctx = run_study(spec, out=args.out, n_jobs=args.n_jobs, backend=args.backend, scheduler=args.scheduler,
+                    samples=args.samples, quick=args.quick, quiet=args.quiet)
+    if not args.quiet:
+        print(ctx.summary_text if getattr(ctx, "summary_text", None) else f"wrote {ctx.out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Entry point; returns the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "list":
+            return _cmd_list()
+        return _cmd_run(args)
+    except StudyError as exc:
+        print(f"kinsens: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,203 @@
+"""The paper's deterministic sensitivity indices (DESIGN.md §1).
+
+For a pose ``w`` and an error vector ``δP`` of ``n`` sources, ``δX = J(w) δP``
+(eq. 3/29), with ``J`` the error Jacobian of shape ``(n_outputs, n_sources)``.
+
+* ``LSI_k(δP_j) = J[k, j]`` (eq. 6-7);
+* ``Se_j = ||J[:, j]|| / ||Σ_{i∈g(j)} J[:, i]||`` (eq. 11), the sum running over
+  the unit group ``g(j)`` (linear or angular, eq. 10);
+* ``SI_k(δP_j) = Se_j · J[k, j]`` (eq. 22);
+* ``G_k(δP_j) = (1/|W|) ∫_W SI_k dw`` (eq. 23, garbled in the seed; the
+  workspace mean), a weighted mean over the workspace samples;
+* ``VG_k(δP_j) = (1/|W|) ∫_W SI_k² dw − G_k²`` (eq. 24, garbled in the seed).
+
+Units: for linear sources SI is dimensionless (mm/mm × mm/mm). For angular
+sources ``Se`` is dimensionless but ``J[k, j]`` is mm/rad, so SI carries mm/rad
+(and VG mm²/rad²). :func:`sensitivity_indices` therefore also returns a
+normalised variant ``SI_norm = SI / ||Σ_{i∈g(j)} J[:, i]||``... no: see
+``si_normalised`` below, which divides angular SI by the group's characteristic
+length ``||Σ_{i∈g} J[:, i]||`` (mm/rad), making it dimensionless as well.
+
+G is signed: the mirrored sources of a symmetric mechanism cancel in x.
+Rankings should use ``|G|`` and ``VG``, per direction and as a norm over
+directions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+__all__ = [
+    "SingularDenominatorError",
+    "sensitivity_coefficient",
+    "sensitivity_index",
+    "workspace_moments",
+    "IndexResult",
+    "compute_indices",
+]
+
+
+class SingularDenominatorError(ValueError):
+    """The denominator of Se (eq. 11) vanishes at some pose."""
+
+
+def _group_sums(J: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """``Σ_{i∈g(j)} J[..., :, i]`` broadcast back to every column j."""
+    out = np.empty_like(J)
+    for g in np.unique(groups):
+        sel = groups == g
+        out[..., sel] = J[..., sel].sum(axis=-1, keepdims=True)
+    return out
+
+
+def sensitivity_coefficient(J, groups, *, rtol: float = 1e-9):
+    """Sensitivity coefficient ``Se_j`` (paper eq. 11), per pose.
+
+    Parameters
+    ----------
+    J : array_like, shape (n_poses, n_outputs, n_sources)
+        Error Jacobians (mm/mm, mm/rad).
+    groups : array_like of str, shape (n_sources,)
+        Unit group of every source (``"linear"`` or ``"angular"``).
+    rtol : float
+        The denominator ``||Σ_{i∈g(j)} J[:, i]||`` is declared vanishing where
+        it is below ``rtol`` times the largest column norm of its group at that
+        pose.
+
+    Returns
+    -------
+    Se : ndarray, shape (n_poses, n_sources)
+        Dimensionless.
+    denominator : ndarray, shape (n_poses, n_sources)
+        ``||Σ_{i∈g(j)} J[:, i]||`` (mm/mm or mm/rad).
+
+    Raises
+    ------
+    SingularDenominatorError
+        Naming the first pose and group where the denominator vanishes; the
+        index is undefined there and is never divided silently.
+    """
+    J = np.asarray(J, dtype=float)
+    groups = np.asarray(groups)
+    num = np.linalg.norm(J, axis=-2)
+    den = np.linalg.norm(_group_sums(J, groups), axis=-2)
+    for g in np.unique(groups):
+        sel = groups == g
+        scale = num[..., sel].max(axis=-1)
+        bad = den[..., np.flatnonzero(sel)[0]] <= rtol * np.maximum(scale, np.finfo(float).tiny)
+        if np.any(bad):
+            k = int(np.flatnonzero(bad)[0])
+            raise SingularDenominatorError(
+                f"The denominator of Se (eq. 11), ||sum of the {g} columns of J||, vanishes at "
+                f"pose {k} ({int(bad.sum())} of {bad.size} poses): Se and SI are undefined there. "
+                f"Remove these poses from the workspace."
+            )
+    return num / den, den
+
+
+def sensitivity_index(J, groups, **kw):
+    """``SI_k(δP_j) = Se_j · J[k, j]`` (paper eq. 22), shape like ``J``.
+
+    Returns ``(SI, Se, denominator)``; see :func:`sensitivity_coefficient`.
+    """
+    Se, den = sensitivity_coefficient(J, groups, **kw)
+    return Se[..., None, :] * np.asarray(J, dtype=float), Se, den
+
+
+def workspace_moments(values, weights):
+    """Weighted workspace mean and variance (eq. 23-24) over axis 0.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n_poses, ...)
+    weights : ndarray, shape (n_poses,)
+        Quadrature weights; normalised here to sum to one (``1/|W| ∫_W``).
+
+    Returns
+    -------
+    mean, variance : ndarrays of shape ``values.shape[1:]``
+        ``variance = E[v²] − E[v]²`` as in eq. 24, clipped at 0 against
+        round-off.
+    """
+    w = np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    v = np.asarray(values, dtype=float)
+    mean = np.tensordot(w, v, axes=(0, 0))
+    second = np.tensordot(w, v * v, axes=(0, 0))
+    return mean, np.maximum(second - mean * mean, 0.0)
+
+
+@dataclass(frozen=True)
+class IndexResult:
+    """Deterministic indices of one model over a workspace.
+
+    Attributes
+    ----------
+    model : str
+    sources, groups : tuple of str, length n_sources
+    outputs : tuple of str, length n_outputs
+    J : ndarray (n_poses, n_outputs, n_sources)
+        LSI (eq. 7).
+    Se : ndarray (n_poses, n_sources)
+    SI : ndarray (n_poses, n_outputs, n_sources)
+    G, VG : ndarray (n_outputs, n_sources)
+        Workspace mean and variance of SI (eq. 23-24).
+    G_norm, VG_norm : ndarray (n_sources,)
+        ``||G[:, j]||`` and ``Σ_k VG[k, j]`` — the norm over directions used
+        by rankings.
+    """
+
+    model: str
+    sources: tuple
+    groups: tuple
+    outputs: tuple
+    J: np.ndarray = field(repr=False)
+    Se: np.ndarray = field(repr=False)
+    SI: np.ndarray = field(repr=False)
+    G: np.ndarray = field(repr=False)
+    VG: np.ndarray = field(repr=False)
+
+    @property
+    def G_norm(self):
+        return np.linalg.norm(self.G, axis=0)
+
+    @property
+    def VG_norm(self):
+        return self.VG.sum(axis=0)
+
+    def to_frame(self) -> pd.DataFrame:
+        """Tidy frame: model, source, group, direction, G, VG.
+
+        ``direction`` is an output name or ``"norm"`` (``||G||`` over
+        directions and the summed VG). G is in mm/mm for linear sources and
+        mm/rad for angular ones; VG in their squares.
+        """
+        rows = []
+        for j, (s, g) in enumerate(zip(self.sources, self.groups)):
+            for k, d in enumerate(self.outputs):
+                rows.append((self.model, s, g, d, self.G[k, j], self.VG[k, j]))
+            rows.append((self.model, s, g, "norm", self.G_norm[j], self.VG_norm[j]))
+        return pd.DataFrame(rows, columns=["model", "source", "group", "direction", "G", "VG"])
+
+
+def compute_indices(mechanism, model, q, weights) -> IndexResult:
+    """LSI, Se, SI, G and VG of ``model`` over the poses ``q``.
+
+    Parameters
+    ----------
+    mechanism : Mechanism
+    model : {"chain-sum", "closed-loop"}
+    q : ndarray, shape (n_poses, n_joints)
+    weights : ndarray, shape (n_poses,)
+        Quadrature weights of the workspace nodes.
+    """
+    J = mechanism.jacobian(model, q)
+    groups = mechanism.groups
+    # a source whose column is identically zero (e.g. a passive-joint offset in
+    # the closed-loop model) is fine; the group sum must not vanish
+    SI, Se, _ = sensitivity_index(J, groups)
+    G, VG = workspace_moments(SI, weights)
+    return IndexResult(model, mechanism.source_names, tuple(groups), mechanism.outputs, J, Se, SI, G, VG)

@@ -1,0 +1,213 @@
+"""Run a validated study and write its outputs.
+
+Outputs are written into a temporary folder beside the destination and moved
+into place only when everything succeeded: a failing study writes nothing
+partial (and an existing report is replaced only by a complete one).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from ._validation import StudyError
+from .design import deterministic_design, monte_carlo_design
+from .indices import SingularDenominatorError, compute_indices
+from .mechanisms import UnreachableError
+from .tolerances import tolerance_set
+from .workspace import from_points, joint_space, paper13, rectangle
+
+__all__ = ["StudyContext", "prepare", "run_study", "write_outputs"]
+
+DEPENDENCIES = ("numpy", "scipy", "pandas", "SALib", "joblib", "matplotlib")
+
+
+@dataclass
+class StudyContext:
+    """Everything a study needs, built and validated before any computation."""
+
+    spec: object
+    mechanism: object
+    workspace: object
+    points: object
+    tolerances: object
+    vital_mask: np.ndarray | None = None
+    results: dict = field(default_factory=dict)
+    frames: dict = field(default_factory=dict)
+    figures: dict = field(default_factory=dict)
+    log: list = field(default_factory=list)
+
+
+def prepare(spec) -> StudyContext:
+    """Build mechanism, workspace, points and tolerances; StudyError on failure."""
+    mech = spec.build_mechanism()
+    try:
+        if mech.task_space:
+            w = spec.workspace
+            ws = rectangle(mech, w["x"], w["z"], w["grid"], w["quadrature"])
+        else:
+            w = spec.workspace
+            ws = joint_space(mech, grid=w["grid"], samples=w["samples"], seed=spec.seed, prefix="w")
+    except UnreachableError as exc:
+        raise StudyError(spec.path, "workspace", f"is not reachable: {exc}") from None
+    try:
+        if mech.task_space:
+            pts = spec.points.get("xz")
+            if pts is None:
+                pts = paper13(spec.workspace["x"], spec.workspace["z"])
+            points = from_points(mech, pts)
+        else:
+            points = joint_space(mech, samples=spec.points["samples"], seed=spec.seed + 1, prefix="P")
+    except UnreachableError as exc:
+        raise StudyError(spec.path, "points", f"is not reachable: {exc}") from None
+    t = spec.tolerances
+    tol = tolerance_set(mech.sources, linear=t["linear"], angular=t["angular"], distribution=t["distribution"],
+                        k=t["k"], overrides=t["sources"])
+    if not tol.active.any():
+        raise StudyError(spec.path, "tolerances", "every tolerance is zero: there is nothing to analyse.")
+    return StudyContext(spec, mech, ws, points, tol)
+
+
+def _versions() -> dict:
+    out = {"kinsens": __version__, "python": sys.version.split()[0], "platform": platform.platform()}
+    for dep in DEPENDENCIES:
+        try:
+            out[dep] = metadata.version(dep)
+        except metadata.PackageNotFoundError:  # pragma: no cover
+            out[dep] = None
+    return out
+
+
+def _deterministic(ctx: StudyContext) -> None:
+    spec, mech = ctx.spec, ctx.mechanism
+    frames = []
+    for model in spec.models:
+        try:
+            res = compute_indices(mech, model, ctx.workspace.q, ctx.workspace.weights)
+        except SingularDenominatorError as exc:
+            raise StudyError(spec.path, "workspace", f"model '{model}': {exc}") from None
+        ctx.results[("indices", model)] = res
+        frames.append(res.to_frame())
+    ctx.frames["indices"] = pd.concat(frames, ignore_index=True)
+
+
+def _vital(ctx: StudyContext) -> np.ndarray:
+    """The claimed vital set as a mask; "auto" = the paper's method (chain-sum |G| norm, top 2 per group)."""
+    spec, mech = ctx.spec, ctx.mechanism
+    names = list(mech.source_names)
+    if spec.vital != "auto":
+        return np.isin(names, spec.vital)
+    model = "chain-sum" if ("indices", "chain-sum") in ctx.results else spec.models[0]
+    res = ctx.results[("indices", model)]
+    score = res.G_norm
+    mask = np.zeros(len(names), bool)
+    groups = mech.groups
+    for g in np.unique(groups):
+        idx = np.flatnonzero(groups == g)
+        k = max(1, round(len(idx) / 3))
+        mask[idx[np.argsort(-score[idx], kind="stable")[:k]]] = True
+    return mask
+
+
+def _design(ctx: StudyContext, monte_carlo: bool) -> None:
+    spec, mech, pts = ctx.spec, ctx.mechanism, ctx.points
+    design, points = [], []
+    for model in spec.models:
+        res = [deterministic_design(mech, model, pts.q, ctx.tolerances.t, ctx.vital_mask, spec.reduce_factor,
+                                    pts.labels, pts.points)]
+        if monte_carlo:
+            res.append(monte_carlo_design(mech, model, pts.q, ctx.tolerances, ctx.vital_mask, spec.reduce_factor,
+                                          pts.labels, pts.points, n_samples=spec.mc_samples, seed=spec.seed))
+        for r in res:
+            ctx.results[("design", model, r.evaluation)] = r
+            design.append(r.to_frame())
+            points.append(r.points_frame(mech.outputs))
+    ctx.frames["precision_design"] = pd.concat(design, ignore_index=True)
+    ctx.frames["points"] = pd.concat(points, ignore_index=True)
+
+
+def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quiet=True, samples=None,
+              quick=False, figures=True) -> StudyContext:
+    """Run every stage of ``spec`` and write the outputs into ``out``.
+
+    Parameters
+    ----------
+    spec : StudySpec
+    out : path, optional
+        Output folder; default ``reports/<study name>``.
+    n_jobs, backend, scheduler : optional
+        Override the study's ``[run]`` settings.
+    samples : int, optional
+        Override ``[analysis] samples`` (e.g. a quick run).
+    """
+    t0 = time.perf_counter()
+    ctx = prepare(spec)
+    _deterministic(ctx)
+    ctx.vital_mask = _vital(ctx)
+    _design(ctx, monte_carlo=bool(spec.methods))
+    ctx.wall_time_s = time.perf_counter() - t0
+    out = Path(out) if out is not None else Path("reports") / spec.name
+    ctx.out = write_outputs(ctx, out, figures=figures)
+    return ctx
+
+
+def _manifest(ctx: StudyContext) -> dict:
+    spec = ctx.spec
+    return {
+        "study": spec.name,
+        "study_file": spec.path,
+        "study_sha256": spec.sha256,
+        "study_text": spec.text,
+        "seed": spec.seed,
+        "mechanism": ctx.mechanism.describe(),
+        "geometry_inferred": bool(ctx.mechanism.geometry_inferred),
+        "vital": [n for n, v in zip(ctx.mechanism.source_names, ctx.vital_mask) if v],
+        "limit_violations": [{"pose": a, "note": b} for a, b in ctx.workspace.violations() + ctx.points.violations()],
+        "versions": _versions(),
+        "wall_time_s": round(ctx.wall_time_s, 3),
+        "files": sorted(f"{k}.csv" for k in ctx.frames) + sorted(f"{k}.png" for k in ctx.figures),
+    }
+
+
+def write_outputs(ctx: StudyContext, out: Path, figures: bool = True) -> Path:
+    """Write CSVs, figures and manifest atomically into ``out``."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        for key, frame in ctx.frames.items():
+            frame.to_csv(tmp / f"{key}.csv", index=False, float_format="%.10g")
+        if figures:
+            from .plotting import study_figures
+
+            for key, fig in study_figures(ctx).items():
+                fig.savefig(tmp / f"{key}.png", dpi=110, bbox_inches="tight")
+                ctx.figures[key] = f"{key}.png"
+                import matplotlib.pyplot as plt
+
+                plt.close(fig)
+        (tmp / "manifest.json").write_text(json.dumps(_manifest(ctx), indent=2))
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
