@@ -52,6 +52,9 @@ class DesignResult:
     p95: dict | None = field(default=None, repr=False)
     n_samples: int = 0
     n_failed: int = 0
+    #: baseline samples at every point: exact error norm and the linear
+    #: prediction ||J δP|| of the same machines, each (n_points, n_samples), mm
+    baseline_samples: dict | None = field(default=None, repr=False)
 
     def mean_error(self, scenario: str) -> float:
         return float(np.mean(self.errors[scenario]))
@@ -102,7 +105,7 @@ def monte_carlo_design(mech, model, q, tolerances, vital_mask, reduce_factor, la
     Machines that cannot assemble are counted and excluded from the means.
     """
     X = tolerances.sample(n_samples, as_generator(seed))
-    errs, p95, failed = {}, {}, 0
+    errs, p95, failed, kept = {}, {}, 0, None
     for s, f in scenario_factors(vital_mask, reduce_factor).items():
         e, ok = mech.error(model, q, X * f)
         norm = np.sqrt((e * e).sum(axis=0))
@@ -110,4 +113,7 @@ def monte_carlo_design(mech, model, q, tolerances, vital_mask, reduce_factor, la
         norm = np.where(ok, norm, np.nan)
         errs[s] = np.nanmean(norm, axis=1)
         p95[s] = np.nanpercentile(norm, 95, axis=1)
-    return DesignResult(model, "monte-carlo", tuple(labels), np.asarray(points), errs, p95, n_samples, failed)
+        if s == "baseline":
+            lin = np.linalg.norm(np.einsum("pks,ns->pnk", mech.jacobian(model, q), X * f), axis=-1)
+            kept = {"norm": norm, "linear_norm": lin}
+    return DesignResult(model, "monte-carlo", tuple(labels), np.asarray(points), errs, p95, n_samples, failed, kept)

@@ -26,6 +26,7 @@ from ._validation import StudyError
 from .design import deterministic_design, monte_carlo_design
 from .indices import SingularDenominatorError, compute_indices
 from .mechanisms import UnreachableError
+from .montecarlo import POINT_METHODS, WORKSPACE_METHODS, MCConfig, run_monte_carlo, sample_methods, study_seeds
 from .tolerances import tolerance_set
 from .workspace import from_points, joint_space, paper13, rectangle
 
@@ -121,7 +122,7 @@ def _vital(ctx: StudyContext) -> np.ndarray:
     return mask
 
 
-def _design(ctx: StudyContext, monte_carlo: bool) -> None:
+def _design(ctx: StudyContext, monte_carlo: bool, n_samples: int) -> None:
     spec, mech, pts = ctx.spec, ctx.mechanism, ctx.points
     design, points = [], []
     for model in spec.models:
@@ -129,13 +130,68 @@ def _design(ctx: StudyContext, monte_carlo: bool) -> None:
                                     pts.labels, pts.points)]
         if monte_carlo:
             res.append(monte_carlo_design(mech, model, pts.q, ctx.tolerances, ctx.vital_mask, spec.reduce_factor,
-                                          pts.labels, pts.points, n_samples=spec.mc_samples, seed=spec.seed))
+                                          pts.labels, pts.points, n_samples=n_samples,
+                                          seed=study_seeds(spec.seed)["design"]))
         for r in res:
             ctx.results[("design", model, r.evaluation)] = r
             design.append(r.to_frame())
             points.append(r.points_frame(mech.outputs))
     ctx.frames["precision_design"] = pd.concat(design, ignore_index=True)
     ctx.frames["points"] = pd.concat(points, ignore_index=True)
+
+
+def mc_config(spec, *, n_jobs=None, backend=None, samples=None, quick=False, progress=False) -> MCConfig:
+    """The Monte-Carlo settings of a study, with command-line overrides.
+
+    ``quick`` caps the sample sizes (N <= 256, 20 bootstrap resamples, 8
+    Morris trajectories) for smoke tests and CI.
+    """
+    n = samples if samples is not None else spec.samples
+    boot, traj = spec.bootstrap, spec.trajectories
+    if quick:
+        n, boot, traj = min(n, 256), min(boot, 20), min(traj, 8)
+    return MCConfig(samples=n, trajectories=traj, morris_levels=spec.morris_levels, bootstrap=boot,
+                    conf_level=spec.conf_level, second_order=spec.second_order, spec_mm=spec.spec_mm,
+                    convergence=spec.convergence, n_jobs=n_jobs if n_jobs is not None else spec.n_jobs,
+                    backend=backend or spec.backend, chunk_poses=spec.chunk_poses, progress=progress)
+
+
+def _monte_carlo(ctx: StudyContext, cfg: MCConfig) -> None:
+    spec, mech = ctx.spec, ctx.mechanism
+    seeds = study_seeds(spec.seed)
+    gsa, poses, errors, conv = [], [], [], []
+    for where, methods, ws in (("workspace", [m for m in spec.methods if m in WORKSPACE_METHODS], ctx.workspace),
+                               ("points", [m for m in spec.methods if m in POINT_METHODS], ctx.points)):
+        if not methods:
+            continue
+        X = sample_methods(methods, ctx.tolerances, cfg, seeds)  # the same machines for every model
+        for model in spec.models:
+            res = run_monte_carlo(mech, model, ws.q, ctx.tolerances, methods, cfg, spec.seed, labels=ws.labels,
+                                  points=ws.points, samples=X, label=f"monte-carlo {model} ({where})")
+            ctx.results[("mc", model, where)] = res
+            agg = res.to_frame().assign(poses=where)
+            gsa.append(agg)
+            poses.append(res.poses_frame())
+            if where == "workspace":
+                errors.append(res.errors_frame())
+                if res.convergence is not None:
+                    conv.append(res.convergence)
+    if gsa:
+        ctx.frames["gsa"] = pd.concat(gsa, ignore_index=True)
+        ctx.frames["gsa_poses"] = pd.concat(poses, ignore_index=True)
+    if errors:
+        ctx.frames["errors"] = pd.concat(errors, ignore_index=True)
+    if conv:
+        ctx.frames["convergence"] = pd.concat(conv, ignore_index=True)
+
+
+def _dask_client(scheduler):
+    try:
+        from dask.distributed import Client
+    except ImportError:  # pragma: no cover - depends on the installation
+        raise StudyError("<command line>", "run", "backend 'dask' needs dask.distributed: "
+                         "pip install 'kinsens[dask]'.") from None
+    return Client(scheduler) if scheduler else Client(processes=True, n_workers=2, threads_per_worker=1)
 
 
 def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quiet=True, samples=None,
@@ -153,10 +209,19 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
         Override ``[analysis] samples`` (e.g. a quick run).
     """
     t0 = time.perf_counter()
+    cfg = mc_config(spec, n_jobs=n_jobs, backend=backend, samples=samples, quick=quick, progress=not quiet)
     ctx = prepare(spec)
+    ctx.mc_config = cfg
     _deterministic(ctx)
     ctx.vital_mask = _vital(ctx)
-    _design(ctx, monte_carlo=bool(spec.methods))
+    _design(ctx, monte_carlo=bool(spec.methods), n_samples=min(spec.mc_samples, 512) if quick else spec.mc_samples)
+    if spec.methods:
+        client = _dask_client(scheduler or spec.scheduler) if cfg.backend == "dask" else None
+        try:
+            _monte_carlo(ctx, cfg)
+        finally:
+            if client is not None:
+                client.close()
     ctx.wall_time_s = time.perf_counter() - t0
     out = Path(out) if out is not None else Path("reports") / spec.name
     ctx.out = write_outputs(ctx, out, figures=figures)

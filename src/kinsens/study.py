@@ -35,7 +35,7 @@ _SCHEMA = {
     "points": {"layout", "xz", "samples"},
     "tolerances": {"linear", "angular", "distribution", "k", "sources"},
     "analysis": {"models", "methods", "samples", "second_order", "bootstrap", "conf_level",
-                 "morris_levels", "convergence"},
+                 "morris_levels", "trajectories", "convergence"},
     "design": {"vital", "reduce_factor", "spec_mm", "mc_samples"},
     "run": {"n_jobs", "backend", "scheduler", "chunk_poses"},
 }
@@ -63,6 +63,7 @@ class StudySpec:
     bootstrap: int
     conf_level: float
     morris_levels: int
+    trajectories: int
     convergence: bool
     vital: tuple | str
     reduce_factor: float
@@ -270,6 +271,7 @@ def parse_study(text: str, path="<string>") -> StudySpec:
     conf_level = an.get("conf_level", 0.95, kind="number", check=lambda v: (0 < v < 1, "a number in (0, 1)"))
     morris_levels = an.get("morris_levels", 4, kind="int", check=lambda v: (v >= 2 and v % 2 == 0,
                                                                              "an even integer >= 2"))
+    trajectories = an.get("trajectories", 32, kind="int", check=lambda v: (v >= 2, "an integer >= 2"))
     second_order = an.get("second_order", False, kind="bool")
     convergence = an.get("convergence", True, kind="bool")
 
@@ -302,7 +304,7 @@ def parse_study(text: str, path="<string>") -> StudySpec:
                      mechanism_type=kind, mechanism_kwargs=me, workspace=workspace, points=points,
                      tolerances=tolerances, models=models, methods=methods, samples=samples,
                      second_order=second_order, bootstrap=bootstrap, conf_level=conf_level,
-                     morris_levels=morris_levels, convergence=convergence, vital=vital,
+                     morris_levels=morris_levels, trajectories=trajectories, convergence=convergence, vital=vital,
                      reduce_factor=reduce_factor, spec_mm=spec_mm, mc_samples=mc_samples, n_jobs=n_jobs,
                      backend=backend, scheduler=scheduler, chunk_poses=chunk_poses, raw=raw)
     return spec
