@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -57,7 +58,67 @@ def test_list(capsys):
 
 def test_entry_point_subprocess(study, tmp_path):
     out = tmp_path / "o"
-    r = subprocess.run([sys.executable, "-m", "kinsens", "run", str(study), "--out", str(out), "--quiet"],
+    r = subprocess.run([sys.executable, "-m", "kinsens", "run", str(study), "--out", str(out), "--quiet",
+                        "--no-figures"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (out / "indices.csv").is_file()
+
+
+MC_STUDY = EXAMPLE.replace('models = ["chain-sum", "closed-loop"]', '''models = ["chain-sum", "closed-loop"]
+methods = ["sobol", "morris", "efast"]
+samples = 64
+bootstrap = 10
+trajectories = 4''').replace("grid = [15, 7]", "grid = [4, 3]").replace(
+    "reduce_factor = 10", "reduce_factor = 10\nspec_mm = 0.5\nmc_samples = 64")
+
+
+def _run(tmp_path, name, text, *extra):
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text)
+    out = tmp_path / name
+    assert main(["run", str(p), "--out", str(out), "--quiet", *extra]) == 0
+    return out
+
+
+def test_monte_carlo_outputs_and_determinism(tmp_path):
+    a = _run(tmp_path, "a", MC_STUDY, "--n-jobs", "1")
+    for f in ("gsa.csv", "gsa_poses.csv", "errors.csv", "convergence.csv", "fig_sobol.png",
+              "fig_dominant_source.png", "fig_error_histograms.png"):
+        assert (a / f).is_file(), f
+    gsa = pd.read_csv(a / "gsa.csv")
+    assert list(gsa.columns)[:7] == ["model", "method", "output", "source", "index", "value", "conf"]
+    assert set(gsa["method"]) == {"linear", "sobol", "morris", "efast"}
+    err = pd.read_csv(a / "errors.csv")
+    assert {"mean_mm", "std_mm", "rms_mm", "p95_mm", "max_mm", "linearisation_rms_mm", "n_failed"} <= set(err.columns)
+    pdes = pd.read_csv(a / "precision_design.csv")
+    assert set(pdes["evaluation"]) == {"deterministic", "monte-carlo"}
+    # same seed: identical results for n_jobs = 2 and another chunk size
+    b = _run(tmp_path, "b", MC_STUDY, "--n-jobs", "2", "--no-figures")
+    c = _run(tmp_path, "c", MC_STUDY + "\n[run]\nchunk_poses = 5\n", "--n-jobs", "2", "--no-figures")
+    for f in ("gsa.csv", "gsa_poses.csv", "errors.csv", "precision_design.csv"):
+        assert (a / f).read_bytes() == (b / f).read_bytes() == (c / f).read_bytes(), f
+
+
+def test_dask_local_cluster_equals_local(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    text = MC_STUDY.replace('methods = ["sobol", "morris", "efast"]', 'methods = ["sobol"]')
+    local = _run(tmp_path, "local", text, "--n-jobs", "1", "--no-figures")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        remote = _run(tmp_path, "remote", text, "--backend", "dask", "--scheduler", cl.scheduler_address,
+                      "--no-figures")
+    for f in ("gsa.csv", "gsa_poses.csv", "errors.csv"):
+        assert (local / f).read_bytes() == (remote / f).read_bytes(), f
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--samples", "100"], r"\[--samples\] must be a power of 2 >= 4. Got 100"),
+    (["--n-jobs", "0"], r"\[--n-jobs\] must be a non-zero integer"),
+    (["--scheduler", "tcp://127.0.0.1:1"], r"\[--scheduler\] applies to --backend dask only"),
+])
+def test_bad_command_line(tmp_path, capsys, args, match):
+    p = tmp_path / "s.toml"
+    p.write_text(MC_STUDY)
+    assert main(["run", str(p), "--out", str(tmp_path / "o"), *args]) == 2
+    assert re.search(match, capsys.readouterr().err)
+    assert not (tmp_path / "o").exists()

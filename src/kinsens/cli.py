@@ -26,6 +26,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", type=int, help="override [analysis] samples (a power of 2)")
     r.add_argument("--quick", action="store_true", help="reduced sample sizes, for CI and smoke tests")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    r.add_argument("--no-figures", action="store_true", help="write the tables only (faster)")
     sub.add_parser("list", help="registered mechanisms, their error sources, models and methods")
     return p
 
@@ -52,8 +53,15 @@ def _cmd_run(args) -> int:
     from .study import load_study
 
     spec = load_study(args.study)
+    if args.samples is not None and (args.samples < 4 or args.samples & (args.samples - 1)):
+        raise StudyError("<command line>", "--samples", f"must be a power of 2 >= 4. Got {args.samples} instead.")
+    if args.n_jobs == 0:
+        raise StudyError("<command line>", "--n-jobs", "must be a non-zero integer (-1 = all cores). Got 0 instead.")
+    if args.scheduler and (args.backend or spec.backend) != "dask":
+        raise StudyError("<command line>", "--scheduler", "applies to --backend dask only.")
     ctx = run_study(spec, out=args.out, n_jobs=args.n_jobs, backend=args.backend, scheduler=args.scheduler,
-                    samples=args.samples, quick=args.quick, quiet=args.quiet)
+                    samples=args.samples, quick=args.quick, quiet=args.quiet,
+                    figures=not args.no_figures)
     if not args.quiet:
         print(ctx.summary_text if getattr(ctx, "summary_text", None) else f"wrote {ctx.out}")
     return 0

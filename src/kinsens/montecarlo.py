@@ -407,6 +407,10 @@ def _expand_sources(a, active, fill=0.0):
     """(..., D_active) -> (..., n_sources) with ``fill`` for fixed sources."""
     out = np.full(a.shape[:-1] + (active.size,), fill, dtype=float)
     out[..., active] = a
+    # an entry that is undefined for every active source (a pose with failed
+    # machines) is undefined for the fixed ones too
+    undefined = np.isnan(a).all(axis=-1) if a.shape[-1] else np.zeros(a.shape[:-1], bool)
+    out[undefined] = np.nan
     return out
 
 
@@ -449,7 +453,7 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
         Pre-drawn designs from :func:`sample_methods` (so several models share
         the same machines); drawn here if omitted.
     """
-    from joblib import Parallel, delayed
+    from joblib import Parallel, delayed, parallel_config
 
     t0 = time.perf_counter()
     for m in methods:
@@ -474,10 +478,12 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     tasks = (delayed(_chunk_task)(mech, model, q[c], J[c], active, X, r_index, pose_seeds[c], config, conv_sizes)
              for c in chunks)
     parts = []
-    for c, part in zip(chunks, Parallel(n_jobs=config.n_jobs, backend=_joblib_backend(config.backend),
-                                        return_as="generator")(tasks)):
-        parts.append(part)
-        progress.step(c.stop - c.start)
+    # parallel_config (not Parallel(backend=...)) so that joblib registers its
+    # external dask backend; the generator keeps the chunk order
+    with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
+        for c, part in zip(chunks, Parallel(return_as="generator")(tasks)):
+            parts.append(part)
+            progress.step(c.stop - c.start)
     pp = _merge(parts)
 
     # expand index arrays to all sources
@@ -500,10 +506,6 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
                     {m: x.shape[0] for m, x in X.items()}, time.perf_counter() - t0)
 
 
-def _joblib_backend(name):
-    return {"sequential": "sequential"}.get(name, name)
-
-
 def _aggregate(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:
     """Workspace aggregation: variance-weighted (Gamboa et al. 2013) and plain mean."""
     Z = _z(cfg.conf_level)
@@ -523,7 +525,13 @@ def _aggregate(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:
         g = aggregate_gamboa(lc[:, k, :], lv[:, k])
         emit("linear", "S1", "gamboa", g, np.zeros(len(names)), k)
         emit("linear", "S1", "mean", np.nanmean(lc[:, k, :], axis=0), np.zeros(len(names)), k)
-    if "sobol_S1" in pp:
+    if "sobol_S1" in pp and np.isnan(pp["sobol_variance"][:, 0]).all():
+        nan = np.full(len(names), np.nan)
+        for k in range(len(outputs)):
+            for index in ("S1", "ST"):
+                for agg_name in ("gamboa", "mean"):
+                    emit("sobol", index, agg_name, nan, nan, k)
+    elif "sobol_S1" in pp:
         good = ~np.isnan(pp["sobol_variance"][:, 0])
         for k in range(len(outputs)):
             V = pp["sobol_variance"][good, k]

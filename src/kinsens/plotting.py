@@ -11,7 +11,8 @@ import numpy as np  # noqa: E402
 
 from .design import SCENARIOS  # noqa: E402
 
-__all__ = ["index_bars", "points_profile", "design_bars", "si_map", "study_figures"]
+__all__ = ["index_bars", "points_profile", "design_bars", "si_map", "sobol_bars", "dominant_map", "error_histograms",
+           "study_figures"]
 
 MODEL_COLORS = {"chain-sum": "#1f77b4", "closed-loop": "#d62728"}
 SCENARIO_COLORS = {"baseline": "#1f77b4", "vital_reduced": "#2ca02c", "nonvital_reduced": "#d62728"}
@@ -136,7 +137,88 @@ def study_figures(ctx) -> dict:
     if ctx.workspace.grid_shape is not None:
         for model in ctx.spec.models:
             figs[f"fig_SI_map_{model}"] = si_map(ctx.results[("indices", model)], ctx.workspace)
-    extra = getattr(ctx, "extra_figures", None)
-    if extra is not None:
-        figs.update(extra(ctx))
+    if "gsa" in f and (f["gsa"]["method"] == "sobol").any():
+        figs["fig_sobol"] = sobol_bars(f["gsa"])
+        mc = [ctx.results[("mc", m, "workspace")] for m in ctx.spec.models if ("mc", m, "workspace") in ctx.results]
+        if ctx.workspace.grid_shape is not None and mc and "sobol_ST" in mc[0].per_pose:
+            figs["fig_dominant_source"] = dominant_map(mc, ctx.workspace)
+    mcd = [ctx.results[("design", m, "monte-carlo")] for m in ctx.spec.models
+           if ("design", m, "monte-carlo") in ctx.results]
+    if mcd:
+        figs["fig_error_histograms"] = error_histograms(mcd)
     return figs
+
+
+def sobol_bars(gsa, aggregation: str = "gamboa"):
+    """Workspace-aggregated Sobol S1 and ST with bootstrap intervals, both models,
+    one panel per output. ``gsa`` is the gsa.csv frame."""
+    df = gsa[(gsa["method"] == "sobol") & (gsa["aggregation"] == aggregation)]
+    outputs = list(dict.fromkeys(df["output"]))
+    models = list(dict.fromkeys(df["model"]))
+    fig, axes = plt.subplots(len(outputs), 1, figsize=(11, 2.9 * len(outputs)), squeeze=False)
+    combos = [(m, i) for m in models for i in ("S1", "ST")]
+    width = 0.8 / len(combos)
+    for ax, out in zip(axes[:, 0], outputs):
+        sub = df[df["output"] == out]
+        srcs = list(dict.fromkeys(sub["source"]))
+        xpos = np.arange(len(srcs))
+        for c, (m, idx) in enumerate(combos):
+            s = sub[(sub["model"] == m) & (sub["index"] == idx)].set_index("source").loc[srcs]
+            ax.bar(xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, yerr=s["conf"], capsize=2,
+                   color=MODEL_COLORS.get(m), alpha=1.0 if idx == "ST" else 0.55, label=f"{m} {idx}")
+        ax.set_xticks(xpos, srcs, rotation=45)
+        ax.set_ylabel(f"Sobol index ({out})")
+        ax.set_ylim(bottom=0)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=len(combos))
+    fig.suptitle(f"Sobol indices of the exact error, workspace-aggregated ({aggregation}); bars: 95 % bootstrap "
+                 f"intervals", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def dominant_map(results, workspace, output: str = "norm", index: str = "ST"):
+    """Workspace map of the source with the largest Sobol index, one panel per model."""
+    if workspace.grid_shape is None:
+        raise ValueError("dominant_map needs a rectangular workspace grid.")
+    nx, nz = workspace.grid_shape
+    fig, axes = plt.subplots(1, len(results), figsize=(5.2 * len(results), 3.4), squeeze=False)
+    P = workspace.points
+    ext = [P[:, 0].min(), P[:, 0].max(), P[:, 1].max(), P[:, 1].min()]
+    cmap = plt.get_cmap("tab20")
+    for ax, res in zip(axes[0], results):
+        k = list(res.outputs).index(output)
+        S = res.per_pose[f"sobol_{index}"][:, k, :]
+        dom = np.where(np.isnan(S).all(axis=1), -1, np.nanargmax(np.nan_to_num(S, nan=-1.0), axis=1))
+        img = dom.reshape(nx, nz).T
+        ax.imshow(img, extent=ext, aspect="auto", cmap=cmap, vmin=0, vmax=19, interpolation="nearest")
+        present = sorted(set(dom.tolist()) - {-1})
+        handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(j)) for j in present]
+        ax.legend(handles, [res.sources[j] for j in present], fontsize=7, loc="upper right", title="dominant",
+                  title_fontsize=7)
+        ax.set_title(f"{res.model}: argmax {index} of {output}", fontsize=9)
+        ax.set_xlabel("x [mm]")
+        ax.set_ylabel("z [mm] (down)")
+    fig.tight_layout()
+    return fig
+
+
+def error_histograms(design_results, labels=None):
+    """Exact error norm of sampled machines vs the linear prediction ||J δP||,
+    at the centre point and the worst point, per model (baseline tolerances)."""
+    fig, axes = plt.subplots(len(design_results), 2, figsize=(10, 3.0 * len(design_results)), squeeze=False)
+    for row, res in zip(axes, design_results):
+        smp = res.baseline_samples
+        worst = int(np.nanargmax(res.errors["baseline"]))
+        for ax, p in zip(row, (0, worst)):
+            exact, lin = smp["norm"][p], smp["linear_norm"][p]
+            bins = np.linspace(0, np.nanmax([np.nanmax(exact), lin.max()]) * 1.02, 50)
+            ax.hist(exact[np.isfinite(exact)], bins=bins, alpha=0.6, color=MODEL_COLORS.get(res.model),
+                    label="exact FK")
+            ax.hist(lin, bins=bins, histtype="step", color="k", label="linear ||J δP||")
+            ax.set_title(f"{res.model}, {res.labels[p]} ({'centre' if p == 0 else 'worst mean error'})", fontsize=9)
+            ax.set_xlabel("error norm [mm]")
+            ax.set_ylabel("machines")
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,165 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from kinsens.mechanisms.base import ErrorSource, Mechanism, check_model
+from kinsens.montecarlo import MCConfig, run_monte_carlo
+from kinsens.tolerances import tolerance_set
+from kinsens.workspace import from_points, rectangle
+
+from .conftest import REF_X, REF_Z
+
+
+class LinearMechanism(Mechanism):
+    """A linear test mechanism: e = B(q) δP exactly, two outputs."""
+
+    name = "linear-test"
+    outputs = ("x", "z")
+    task_space = False
+
+    def __init__(self, B):
+        self.B = np.asarray(B, dtype=float)  # (n_poses, 2, n_sources)
+
+    @property
+    def sources(self):
+        return tuple(ErrorSource(f"s{j}", "linear", "test") for j in range(self.B.shape[2]))
+
+    @property
+    def joint_names(self):
+        return ("pose",)
+
+    def geometry(self):
+        return {}
+
+    def forward(self, q):
+        return np.zeros((len(q), 2))
+
+    def perturbed_position(self, model, q, dp):
+        check_model(model)
+        B = self.B[np.asarray(q[:, 0], dtype=int)]
+        pos = np.einsum("pks,ns->kpn", B, dp)
+        return np.ascontiguousarray(pos), np.ones(pos.shape[1:], bool)
+
+    def jacobian(self, model, q):
+        return self.B[np.asarray(q[:, 0], dtype=int)]
+
+
+def _linear_setup():
+    B = np.array([[[1.0, 2.0, 0.5], [0.0, 1.0, 3.0]], [[2.0, -1.0, 0.0], [1.0, 1.0, 1.0]]])
+    mech = LinearMechanism(B)
+    q = np.array([[0.0], [1.0]])
+    tol = tolerance_set(mech.sources, linear=0.1, angular=0.0, overrides={"s2": 0.2})
+    return mech, q, tol
+
+
+@pytest.mark.parametrize("seed", [0, 1, 12345])
+def test_linear_mechanism_sobol_equals_analytic(seed):
+    mech, q, tol = _linear_setup()
+    cfg = MCConfig(samples=1024, bootstrap=100, n_jobs=1, convergence=False)
+    r = run_monte_carlo(mech, "closed-loop", q, tol, ["sobol"], cfg, seed, labels=["a", "b"], points=np.zeros((2, 2)))
+    pp = r.per_pose
+    exact = mech.B**2 * tol.std**2
+    exact = exact / exact.sum(axis=-1, keepdims=True)
+    np.testing.assert_allclose(pp["linear_S1"], exact, rtol=1e-12)
+    for index in ("S1", "ST"):
+        est, conf = pp[f"sobol_{index}"][:, :2], pp[f"sobol_{index}_conf"][:, :2]
+        # within 4 bootstrap half-widths (95 % half-width ~ 2 s.e.) plus a floor for
+        # indices that are exactly 0 (the s.e. there is ~0)
+        assert np.all(np.abs(est - exact) <= 4 * conf + 0.01), (index, est, exact)
+
+
+def test_single_active_source_gives_one():
+    mech, q, _ = _linear_setup()
+    tol = tolerance_set(mech.sources, linear=0.0, angular=0.0, overrides={"s1": 0.1})
+    cfg = MCConfig(samples=1024, bootstrap=50, n_jobs=1, convergence=False)
+    r = run_monte_carlo(mech, "chain-sum", q, tol, ["sobol"], cfg, 3, labels=["a", "b"], points=np.zeros((2, 2)))
+    pp = r.per_pose
+    S1, ST = pp["sobol_S1"], pp["sobol_ST"]
+    # the Saltelli estimators are unbiased, not exact: 1 within the bootstrap interval
+    for index, S in (("S1", S1), ("ST", ST)):
+        conf = pp[f"sobol_{index}_conf"][:, :, 1]
+        assert np.all(np.abs(S[:, :, 1] - 1.0) <= 3 * conf), (index, S[:, :, 1], conf)
+        assert np.all(conf < 0.1)  # s.e. ~ sqrt(2/N) at N = 1024
+    assert np.all(S1[:, :, [0, 2]] == 0.0) and np.all(ST[:, :, [0, 2]] == 0.0)
+
+
+@pytest.fixture(scope="module")
+def par2_small():
+    from kinsens.mechanisms import PAR2
+
+    m = PAR2()
+    ws = rectangle(m, REF_X, REF_Z, (4, 3))
+    return m, ws
+
+
+def test_par2_small_tolerance_linearity(par2_small):
+    """For small tolerances the exact MC S1 matches each model's linear contributions."""
+    m, ws = par2_small
+    tol = tolerance_set(m.sources, linear=0.01, angular=0.01)
+    cfg = MCConfig(samples=1024, bootstrap=100, n_jobs=1, convergence=False)
+    for model in ("chain-sum", "closed-loop"):
+        r = run_monte_carlo(m, model, ws.q, tol, ["sobol"], cfg, 7, labels=ws.labels, points=ws.points)
+        pp = r.per_pose
+        lin = pp["linear_S1"]
+        est, conf = pp["sobol_S1"][:, :2], pp["sobol_S1_conf"][:, :2]
+        assert np.all(np.abs(est - lin) <= 4 * conf + 0.01)
+        assert np.all(pp["lin_rms"] < 1e-3 * pp["rms"])  # exact vs J δP: linear to 0.1 %
+        agg = r.to_frame()
+        g = agg[(agg.method == "sobol") & (agg["index"] == "S1") & (agg.aggregation == "gamboa") & (agg.output == "x")]
+        gl = agg[(agg.method == "linear") & (agg.aggregation == "gamboa") & (agg.output == "x")]
+        np.testing.assert_allclose(g["value"].to_numpy(), gl["value"].to_numpy(), atol=0.03)
+
+
+def test_zero_tolerance_zero_error(par2_small):
+    m, ws = par2_small
+    tol = tolerance_set(m.sources, linear=0.0, angular=0.0, overrides={"La1": 0.1})
+    cfg = MCConfig(samples=64, bootstrap=10, n_jobs=1, convergence=False)
+    r = run_monte_carlo(m, "closed-loop", ws.q, tol, ["sobol"], cfg, 0, labels=ws.labels, points=ws.points)
+    e = r.errors_frame()
+    assert np.all(e["mean_mm"] > 0)
+    tol0 = tolerance_set(m.sources, linear=0.0, angular=0.0, overrides={"phi21": 0.1})  # passive: no effect
+    r0 = run_monte_carlo(m, "closed-loop", ws.q, tol0, ["sobol"], cfg, 0, labels=ws.labels, points=ws.points)
+    assert np.all(r0.errors_frame()["max_mm"] == 0.0)
+
+
+def _frames(r):
+    return r.to_frame(), r.poses_frame(), r.errors_frame()
+
+
+def test_deterministic_across_n_jobs_chunks_and_backends(par2_small):
+    m, ws = par2_small
+    tol = tolerance_set(m.sources, linear=0.1, angular=0.1)
+    base = dict(samples=128, bootstrap=20, spec_mm=0.5)
+    runs = [
+        MCConfig(**base, n_jobs=1, chunk_poses=12),
+        MCConfig(**base, n_jobs=2, chunk_poses=1),
+        MCConfig(**base, n_jobs=2, chunk_poses=5, backend="threading"),
+    ]
+    out = [_frames(run_monte_carlo(m, "closed-loop", ws.q, tol, ["sobol", "morris"], c, 99, labels=ws.labels,
+                                   points=ws.points)) for c in runs]
+    for other in out[1:]:
+        for a, b in zip(out[0], other):
+            pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_failed_assembly_counted_never_dropped(par2_small):
+    m, _ = par2_small
+    pts = from_points(m, [[0.0, 560.0], [170.0, 630.0]])
+    # huge tolerances on the distal arms: some machines cannot close the loop
+    tol = tolerance_set(m.sources, linear=0.0, angular=0.0, overrides={"Lb1": 250.0, "Lb2": 250.0})
+    cfg = MCConfig(samples=64, bootstrap=10, n_jobs=1, convergence=False)
+    r = run_monte_carlo(m, "closed-loop", pts.q, tol, ["sobol"], cfg, 0, labels=pts.labels, points=pts.points)
+    nf = r.per_pose["n_failed"]
+    assert nf.sum() > 0
+    assert np.all(r.per_pose["n_rows"] == 64 * (2 + 2))
+    failed_pose = nf > 0
+    assert np.all(np.isnan(r.per_pose["sobol_S1"][failed_pose]))
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="The 'samples' parameter of MCConfig must be a power of 2 >= 4. Got 100"):
+        MCConfig(samples=100)
+    mech, q, tol = _linear_setup()
+    with pytest.raises(ValueError, match="The 'methods' parameter of run_monte_carlo must be one of 'sobol'"):
+        run_monte_carlo(mech, "chain-sum", q, tol, ["fast99"], MCConfig(samples=64), 0, labels=["a", "b"],
+                        points=np.zeros((2, 2)))
