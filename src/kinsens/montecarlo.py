@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -251,12 +252,12 @@ def _point_method(m, mech, model, q, X, active, pose_seeds, cfg):
     n_out = Y.shape[1]
     prob = {"num_vars": D, "names": [f"s{j}" for j in range(D)], "bounds": [[-1, 1]] * D}
     keys = ("S1", "ST") if m == "efast" else ("delta", "S1")
+    if D == 1 and m == "delta":  # pragma: no cover - SALib's delta needs >= 2 inputs
+        raise ValueError("The delta method needs at least two sources with a non-zero tolerance.")
     out = {f"{m}_{k}": np.full((len(q), n_out, D), np.nan) for k in keys}
     out.update({f"{m}_{k}_conf": np.full((len(q), n_out, D), np.nan) for k in keys})
     out[f"{m}_variance"] = np.full((len(q), n_out), np.nan)
     Xa = np.ascontiguousarray(X[:, active])
-    import warnings
-
     for p in range(len(q)):
         if not ok[p].all():
             continue
@@ -506,57 +507,81 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
                     {m: x.shape[0] for m, x in X.items()}, time.perf_counter() - t0)
 
 
+def _targets(outputs):
+    """Aggregation targets: every output alone, and the error components jointly.
+
+    The joint target (named e.g. ``"xz"``) is the multivariate index of
+    Gamboa et al. (2013) over the components *and* the poses:
+    ``Σ_{p,k} V_pk S_pk / Σ_{p,k} V_pk``.
+    """
+    comps = [k for k, o in enumerate(outputs) if o != "norm"]
+    return [(o, [k]) for k, o in enumerate(outputs)] + [("".join(outputs[k] for k in comps), comps)]
+
+
+def _stack(a, ks):
+    """(P, n_out, ...) -> (P * len(ks), ...) for the outputs ``ks``."""
+    a = a[:, ks]
+    return a.reshape((-1,) + a.shape[2:])
+
+
 def _aggregate(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:
-    """Workspace aggregation: variance-weighted (Gamboa et al. 2013) and plain mean."""
+    """Workspace aggregation: variance-weighted (Gamboa et al. 2013) and plain mean.
+
+    ``conf`` is the bootstrap half-width of the aggregate for Sobol (the same
+    resamples at every pose), the mean of the per-pose half-widths for the
+    other methods, and 0 for the linearised contributions (no sampling).
+    """
     Z = _z(cfg.conf_level)
     rows = []
     names = mech.source_names
-    import warnings
+    n = len(names)
 
-    warnings.filterwarnings("ignore", message="Mean of empty slice", category=RuntimeWarning)
-
-    def emit(method, index, agg_name, val, conf, k):
+    def emit(method, index, agg_name, val, conf, target):
         for j, src in enumerate(names):
-            rows.append((model, method, outputs[k], src, index, float(val[j]), float(conf[j]), agg_name))
+            rows.append((model, method, target, src, index, float(val[j]), float(conf[j]), agg_name))
 
-    # linearised contributions (x, z only: the norm is not a linear output)
-    lc, lv = pp["linear_S1"], pp["linear_variance"]
-    for k in range(lv.shape[1]):
-        g = aggregate_gamboa(lc[:, k, :], lv[:, k])
-        emit("linear", "S1", "gamboa", g, np.zeros(len(names)), k)
-        emit("linear", "S1", "mean", np.nanmean(lc[:, k, :], axis=0), np.zeros(len(names)), k)
-    if "sobol_S1" in pp and np.isnan(pp["sobol_variance"][:, 0]).all():
-        nan = np.full(len(names), np.nan)
-        for k in range(len(outputs)):
-            for index in ("S1", "ST"):
-                for agg_name in ("gamboa", "mean"):
-                    emit("sobol", index, agg_name, nan, nan, k)
-    elif "sobol_S1" in pp:
-        good = ~np.isnan(pp["sobol_variance"][:, 0])
-        for k in range(len(outputs)):
-            V = pp["sobol_variance"][good, k]
-            Vb = pp["sobol_variance_boot"][good, k]
-            for index in ("S1", "ST"):
-                S = pp[f"sobol_{index}"][good, k]
-                Sb = pp[f"sobol_{index}_boot"][good, k]
-                g = aggregate_gamboa(S, V)
-                gc, _ = aggregate_gamboa_bootstrap(Sb, Vb, conf_level=cfg.conf_level)
-                emit("sobol", index, "gamboa", g, _expand_sources(gc, active), k)
-                mb = Sb.mean(axis=0)  # (B, D)
-                emit("sobol", index, "mean", S.mean(axis=0), _expand_sources(Z * mb.std(axis=0, ddof=1), active), k)
-    for method, indices in (("morris", ("mu_star", "sigma")), ("efast", ("S1", "ST")), ("delta", ("delta", "S1"))):
-        if f"{method}_{indices[0]}" not in pp:
-            continue
-        for k in range(len(outputs)):
-            for index in indices:
-                S = pp[f"{method}_{index}"][:, k]
-                C = pp.get(f"{method}_{index}_conf")
-                C = C[:, k] if C is not None else np.full_like(S, np.nan)
-                emit(method, index, "mean", np.nanmean(S, axis=0), np.nanmean(C, axis=0), k)
-                if method == "efast":
-                    V = pp["efast_variance"][:, k]
-                    ok = ~np.isnan(V)
-                    emit(method, index, "gamboa", aggregate_gamboa(S[ok], V[ok]), np.nanmean(C, axis=0), k)
+    targets = _targets(outputs)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Mean of empty slice", category=RuntimeWarning)
+        # linearised contributions: components only (the norm is not a linear output)
+        lc, lv = pp["linear_S1"], pp["linear_variance"]
+        for name, ks in targets:
+            if outputs[ks[0]] == "norm":
+                continue
+            S, V = _stack(lc, ks), _stack(lv, ks)
+            emit("linear", "S1", "gamboa", aggregate_gamboa(S, V), np.zeros(n), name)
+            emit("linear", "S1", "mean", np.nanmean(S, axis=0), np.zeros(n), name)
+        if "sobol_S1" in pp:
+            good = ~np.isnan(pp["sobol_variance"][:, 0])
+            for name, ks in targets:
+                for index in ("S1", "ST"):
+                    if not good.any():
+                        nan = np.full(n, np.nan)
+                        emit("sobol", index, "gamboa", nan, nan, name)
+                        emit("sobol", index, "mean", nan, nan, name)
+                        continue
+                    S = _stack(pp[f"sobol_{index}"][good], ks)
+                    Sb = _stack(pp[f"sobol_{index}_boot"][good], ks)
+                    V = _stack(pp["sobol_variance"][good], ks)
+                    Vb = _stack(pp["sobol_variance_boot"][good], ks)
+                    gc, _ = aggregate_gamboa_bootstrap(Sb, Vb, conf_level=cfg.conf_level)
+                    emit("sobol", index, "gamboa", aggregate_gamboa(S, V), _expand_sources(gc, active), name)
+                    mc = Z * Sb.mean(axis=0).std(axis=0, ddof=1)
+                    emit("sobol", index, "mean", S.mean(axis=0), _expand_sources(mc, active), name)
+        for method, indices in (("morris", ("mu_star", "sigma")), ("efast", ("S1", "ST")),
+                                ("delta", ("delta", "S1"))):
+            if f"{method}_{indices[0]}" not in pp:
+                continue
+            for name, ks in targets:
+                for index in indices:
+                    S = _stack(pp[f"{method}_{index}"], ks)
+                    C = pp.get(f"{method}_{index}_conf")
+                    C = _stack(C, ks) if C is not None else np.full_like(S, np.nan)
+                    emit(method, index, "mean", np.nanmean(S, axis=0), np.nanmean(C, axis=0), name)
+                    if method == "efast":
+                        V = _stack(pp["efast_variance"], ks)
+                        ok = ~np.isnan(V)
+                        emit(method, index, "gamboa", aggregate_gamboa(S[ok], V[ok]), np.nanmean(C, axis=0), name)
     return pd.DataFrame(rows, columns=["model", "method", "output", "source", "index", "value", "conf",
                                        "aggregation"])
 

@@ -26,7 +26,9 @@ from ._validation import StudyError
 from .design import deterministic_design, monte_carlo_design
 from .indices import SingularDenominatorError, compute_indices
 from .mechanisms import UnreachableError
+from .comparison import design_review, rankings, scores_frame, vital_verdict
 from .montecarlo import POINT_METHODS, WORKSPACE_METHODS, MCConfig, run_monte_carlo, sample_methods, study_seeds
+from .ranking import agreement, auto_vital
 from .tolerances import tolerance_set
 from .workspace import from_points, joint_space, paper13, rectangle
 
@@ -105,21 +107,40 @@ def _deterministic(ctx: StudyContext) -> None:
 
 
 def _vital(ctx: StudyContext) -> np.ndarray:
-    """The claimed vital set as a mask; "auto" = the paper's method (chain-sum |G| norm, top 2 per group)."""
+    """The claimed vital set as a mask.
+
+    ``"auto"`` is the paper's method: the top ``vital_k`` sources of each unit
+    group by ``||G||`` of the chain-sum model (the paper's model).
+    """
     spec, mech = ctx.spec, ctx.mechanism
     names = list(mech.source_names)
     if spec.vital != "auto":
         return np.isin(names, spec.vital)
     model = "chain-sum" if ("indices", "chain-sum") in ctx.results else spec.models[0]
     res = ctx.results[("indices", model)]
-    score = res.G_norm
-    mask = np.zeros(len(names), bool)
-    groups = mech.groups
-    for g in np.unique(groups):
-        idx = np.flatnonzero(groups == g)
-        k = max(1, round(len(idx) / 3))
-        mask[idx[np.argsort(-score[idx], kind="stable")[:k]]] = True
-    return mask
+    groups = dict(zip(names, mech.groups))
+    sizes = {g: int((mech.groups == g).sum()) for g in set(mech.groups)}
+    k = {g: min(spec.vital_k, n) for g, n in sizes.items()}
+    chosen = auto_vital(dict(zip(names, res.G_norm)), groups, k)
+    return np.isin(names, chosen)
+
+
+def _compare(ctx: StudyContext) -> None:
+    """Rankings, agreement, verdict and (with spec_mm) the design review."""
+    spec, mech = ctx.spec, ctx.mechanism
+    groups = dict(zip(mech.source_names, mech.groups))
+    joint = "".join(mech.outputs)
+    scores = scores_frame(ctx.frames["indices"], ctx.frames.get("gsa"), joint)
+    ranked = rankings(scores, groups)
+    ctx.frames["ranking"] = ranked
+    claimed = [n for n, v in zip(mech.source_names, ctx.vital_mask) if v]
+    ctx.frames["agreement"] = agreement(ranked[["model", "method", "source", "score", "conf"]], len(claimed))
+    ctx.frames["verdict"] = vital_verdict(ranked, claimed, groups)
+    mc = {m: ctx.results[("mc", m, "workspace")] for m in spec.models if ("mc", m, "workspace") in ctx.results}
+    if spec.spec_mm is not None and mc:
+        review, contrib = design_review(mc, spec.spec_mm)
+        ctx.frames["design_review"] = review
+        ctx.frames["contributors"] = contrib
 
 
 def _design(ctx: StudyContext, monte_carlo: bool, n_samples: int) -> None:
@@ -222,6 +243,7 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
         finally:
             if client is not None:
                 client.close()
+    _compare(ctx)
     ctx.wall_time_s = time.perf_counter() - t0
     out = Path(out) if out is not None else Path("reports") / spec.name
     ctx.out = write_outputs(ctx, out, figures=figures)

@@ -36,7 +36,7 @@ _SCHEMA = {
     "tolerances": {"linear", "angular", "distribution", "k", "sources"},
     "analysis": {"models", "methods", "samples", "second_order", "bootstrap", "conf_level",
                  "morris_levels", "trajectories", "convergence"},
-    "design": {"vital", "reduce_factor", "spec_mm", "mc_samples"},
+    "design": {"vital", "vital_k", "reduce_factor", "spec_mm", "mc_samples"},
     "run": {"n_jobs", "backend", "scheduler", "chunk_poses"},
 }
 _REQUIRED = ("study", "mechanism", "workspace", "tolerances")
@@ -66,6 +66,7 @@ class StudySpec:
     trajectories: int
     convergence: bool
     vital: tuple | str
+    vital_k: int
     reduce_factor: float
     spec_mm: float | None
     mc_samples: int
@@ -289,6 +290,9 @@ def parse_study(text: str, path="<string>") -> StudySpec:
         vital = tuple(vital)
     else:
         raise de.err("vital", f"must be a list of source names or \"auto\". Got {vital!r} instead.")
+    vital_k = de.get("vital_k", 2, kind="int", check=lambda v: (v >= 1, "an integer >= 1"))
+    if vital != "auto" and de.has("vital_k"):
+        raise de.err("vital_k", "applies to vital = \"auto\" only.")
     reduce_factor = de.get("reduce_factor", 10.0, kind="number", check=lambda v: (v >= 1 and v != float("inf"),
                                                                                "a number >= 1"))
     spec_mm = de.get("spec_mm", None, kind="number", check=_pos, unit="mm")
@@ -304,7 +308,7 @@ def parse_study(text: str, path="<string>") -> StudySpec:
                      mechanism_type=kind, mechanism_kwargs=me, workspace=workspace, points=points,
                      tolerances=tolerances, models=models, methods=methods, samples=samples,
                      second_order=second_order, bootstrap=bootstrap, conf_level=conf_level,
-                     morris_levels=morris_levels, trajectories=trajectories, convergence=convergence, vital=vital,
+                     morris_levels=morris_levels, trajectories=trajectories, convergence=convergence, vital=vital, vital_k=vital_k,
                      reduce_factor=reduce_factor, spec_mm=spec_mm, mc_samples=mc_samples, n_jobs=n_jobs,
                      backend=backend, scheduler=scheduler, chunk_poses=chunk_poses, raw=raw)
     return spec

@@ -1,0 +1,156 @@
+"""Ranking comparison, verdict on the claimed vital set, and design review (DESIGN.md §5).
+
+Every ranking method gives one score per source and model:
+
+=================  =============================================================
+``G_<dir>``        ``|G|`` in one direction (paper eq. 23), tolerance-free
+``G_norm``         ``||G[:, j]||`` over the directions
+``VG_<dir>``       VG in one direction (eq. 24); ``VG_norm`` summed over them
+``linear``         linearised variance contribution ``J²σ² / ΣJ²σ²``, jointly
+                   over the error components and the workspace (Gamboa)
+``sobol_S1``       Sobol first order of the exact error, joint components
+``sobol_ST``       Sobol total order of the exact error, joint components
+``sobol_ST_norm``  Sobol total order of the error norm
+``morris``         Morris μ* of the error norm (mm), mean over the workspace
+``efast_ST``       eFAST total order, joint components (representative points)
+``delta``          delta moment-independent index of the norm (points)
+=================  =============================================================
+
+G and VG mix units across groups (mm/mm against mm/rad): their overall ranks
+compare incomparable numbers, so the verdict compares every method *within
+each unit group*, as the paper does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from . import ranking
+
+__all__ = ["scores_frame", "rankings", "vital_verdict", "design_statements", "design_review"]
+
+
+def _gsa_scores(gsa, model, method, index, output, aggregation, label):
+    sub = gsa[(gsa["model"] == model) & (gsa["method"] == method) & (gsa["index"] == index)
+              & (gsa["output"] == output) & (gsa["aggregation"] == aggregation)]
+    return [(model, label, r.source, r.value, r.conf) for r in sub.itertuples()]
+
+
+def scores_frame(indices: pd.DataFrame, gsa: pd.DataFrame | None, joint: str) -> pd.DataFrame:
+    """Scores of every (model, method, source): the input of :func:`rankings`.
+
+    Parameters
+    ----------
+    indices : indices.csv frame
+    gsa : gsa.csv frame or None
+    joint : str
+        Name of the joint-components output (e.g. ``"xz"``).
+    """
+    rows = []
+    for (model, direction), sub in indices.groupby(["model", "direction"], sort=False):
+        for r in sub.itertuples():
+            rows.append((model, f"G_{direction}", r.source, abs(r.G), np.nan))
+            rows.append((model, f"VG_{direction}", r.source, r.VG, np.nan))
+    if gsa is not None:
+        for model in dict.fromkeys(gsa["model"]):
+            spec = [("linear", "S1", joint, "gamboa", "linear"), ("sobol", "S1", joint, "gamboa", "sobol_S1"),
+                    ("sobol", "ST", joint, "gamboa", "sobol_ST"), ("sobol", "ST", "norm", "gamboa", "sobol_ST_norm"),
+                    ("morris", "mu_star", "norm", "mean", "morris"), ("efast", "ST", joint, "gamboa", "efast_ST"),
+                    ("delta", "delta", "norm", "mean", "delta")]
+            for args in spec:
+                rows += _gsa_scores(gsa, model, *args)
+    df = pd.DataFrame(rows, columns=["model", "method", "source", "score", "conf"])
+    # NaN scores of a fixed source are 0 by definition; keep genuine NaNs (failed poses)
+    return df
+
+
+def rankings(scores: pd.DataFrame, groups: dict) -> pd.DataFrame:
+    """ranking.csv: model, method, source, group, score, conf, rank, rank_in_group, tied, resolved.
+
+    ``rank`` is over all sources (1 = most important; ties share the smaller
+    rank); ``rank_in_group`` within the source's unit group; ``resolved`` is
+    False where the source's interval overlaps another's or its score is tied.
+    """
+    ranked = ranking.rank_scores(scores)
+    ranked["group"] = ranked["source"].map(groups)
+    parts = []
+    for g, sub in scores.assign(group=scores["source"].map(groups)).groupby("group", sort=False):
+        rg = ranking.rank_scores(sub.drop(columns="group"))
+        parts.append(rg[["model", "method", "source", "rank"]].rename(columns={"rank": "rank_in_group"}))
+    ranked = ranked.merge(pd.concat(parts), on=["model", "method", "source"], how="left")
+    cols = ["model", "method", "source", "group", "score", "conf", "rank", "rank_in_group", "tied", "resolved"]
+    return ranked[cols]
+
+
+def vital_verdict(ranked: pd.DataFrame, claimed, groups: dict) -> pd.DataFrame:
+    """verdict.csv: for each (model, method), which claimed vital sources it confirms.
+
+    Comparison within each unit group: a method's vital set is its top
+    ``k_g`` sources of group ``g``, ``k_g`` the number of claimed sources in
+    ``g``.
+    """
+    base = ranked[["model", "method", "source", "score", "conf"]]
+    return ranking.verdict(base, list(claimed), groups)
+
+
+def design_statements(design: pd.DataFrame) -> list[str]:
+    """Plain sentences on what the precision-design scenarios say, per model and evaluation."""
+    out = []
+    for (model, ev), sub in design.groupby(["model", "evaluation"], sort=False):
+        s = sub.set_index("scenario")
+        v, nv = s.loc["vital_reduced", "improvement_pct"], s.loc["nonvital_reduced", "improvement_pct"]
+        base = s.loc["baseline", "mean_error_mm"]
+        if v > nv:
+            what = "reducing the claimed vital set helps more than reducing all the others"
+        else:
+            what = "reducing the *other* sources helps more than reducing the claimed vital set"
+        out.append(f"{model}, {ev}: baseline {base:.3f} mm; vital reduced {v:+.1f} %, others reduced {nv:+.1f} % "
+                   f"(improvement) — {what}.")
+    return out
+
+
+def design_review(mc_results: dict, spec_mm: float) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Design review against an accuracy requirement on the error norm.
+
+    Parameters
+    ----------
+    mc_results : {model: MCResult} of the workspace Monte-Carlo runs
+    spec_mm : float
+        Requirement on the error norm, mm.
+
+    Returns
+    -------
+    review : DataFrame
+        One row per model and pose: p_meet (probability that a sampled
+        machine meets the spec at that pose), p95_mm, and ``worst`` (True at
+        the pose with the lowest p_meet, ties broken by the largest P95).
+    contributors : DataFrame
+        At the worst pose of each model: every source's Sobol S1/ST of the
+        error norm (with half-widths) and its linearised contribution
+        (joint components).
+    """
+    rows, contrib = [], []
+    for model, res in mc_results.items():
+        e = res.errors_frame()
+        order = np.lexsort((-e["p95_mm"].to_numpy(), e["p_meet_spec"].to_numpy()))
+        worst = int(order[0])
+        coords = [c for c in e.columns if c.endswith("_mm") and c[:-3] in res.outputs]
+        for i, r in e.iterrows():
+            rows.append({"model": model, "pose": r["pose"], **{c: r[c] for c in coords}, "spec_mm": spec_mm,
+                         "p_meet": r["p_meet_spec"], "p95_mm": r["p95_mm"], "mean_mm": r["mean_mm"],
+                         "worst": i == worst})
+        pp = res.per_pose
+        k_norm = list(res.outputs).index("norm")
+        comps = [k for k, o in enumerate(res.outputs) if o != "norm"]
+        part = pp["linear_S1"][worst][comps] * pp["linear_variance"][worst][comps][:, None]
+        lin = part.sum(axis=0) / part.sum()
+        for j, src in enumerate(res.sources):
+            row = {"model": model, "pose": res.labels[worst], "source": src, "group": res.groups[j],
+                   "linear": lin[j], "p_meet_all_poses": res.all_meet_fraction}
+            if "sobol_S1" in pp:
+                for idx in ("S1", "ST"):
+                    row[f"sobol_{idx}_norm"] = pp[f"sobol_{idx}"][worst, k_norm, j]
+                    row[f"sobol_{idx}_norm_conf"] = pp[f"sobol_{idx}_conf"][worst, k_norm, j]
+            contrib.append(row)
+    return pd.DataFrame(rows), pd.DataFrame(contrib)
