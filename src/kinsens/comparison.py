@@ -34,6 +34,8 @@ __all__ = ["scores_frame", "rankings", "vital_verdict", "design_statements", "de
 def _gsa_scores(gsa, model, method, index, output, aggregation, label):
     sub = gsa[(gsa["model"] == model) & (gsa["method"] == method) & (gsa["index"] == index)
               & (gsa["output"] == output) & (gsa["aggregation"] == aggregation)]
+    if "poses" in sub and sub["poses"].nunique() > 1:  # e.g. "linear" of both runs: the workspace one
+        sub = sub[sub["poses"] == "workspace"]
     return [(model, label, r.source, r.value, r.conf) for r in sub.itertuples()]
 
 
