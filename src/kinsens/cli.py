@@ -16,9 +16,10 @@ __all__ = ["main"]
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kinsens", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a study file and write its report folder")
-    r.add_argument("study", help="path of the study file (TOML)")
-    r.add_argument("--out", help="output folder (default: reports/<study name>/)")
+    r = sub.add_parser("run", help="run study files and write their report folders")
+    r.add_argument("study", nargs="+", help="path(s) of study files (TOML); `kinsens run studies/*.toml` "
+                                          "regenerates every committed report")
+    r.add_argument("--out", help="output folder, for a single study (default: reports/<study name>/)")
     r.add_argument("--n-jobs", type=int, help="parallel workers (overrides [run] n_jobs; -1 = all cores)")
     r.add_argument("--backend", choices=["loky", "threading", "sequential", "dask"],
                    help="joblib backend (overrides [run] backend)")
@@ -52,19 +53,28 @@ def _cmd_run(args) -> int:
     from .runner import run_study
     from .study import load_study
 
-    spec = load_study(args.study)
+    if args.out and len(args.study) > 1:
+        raise StudyError("<command line>", "--out", "applies to a single study; each study writes "
+                         "reports/<study name>/ by default.")
+    specs = [load_study(path) for path in args.study]  # validate every file before running any
+    for spec in specs:
+        _check_overrides(args, spec)
+    for spec in specs:
+        ctx = run_study(spec, out=args.out, n_jobs=args.n_jobs, backend=args.backend, scheduler=args.scheduler,
+                        samples=args.samples, quick=args.quick, quiet=args.quiet, figures=not args.no_figures)
+        if not args.quiet:
+            summary = getattr(ctx, "summary_text", None)
+            print(summary if summary else f"wrote {ctx.out}")
+    return 0
+
+
+def _check_overrides(args, spec) -> None:
     if args.samples is not None and (args.samples < 4 or args.samples & (args.samples - 1)):
         raise StudyError("<command line>", "--samples", f"must be a power of 2 >= 4. Got {args.samples} instead.")
     if args.n_jobs == 0:
         raise StudyError("<command line>", "--n-jobs", "must be a non-zero integer (-1 = all cores). Got 0 instead.")
     if args.scheduler and (args.backend or spec.backend) != "dask":
         raise StudyError("<command line>", "--scheduler", "applies to --backend dask only.")
-    ctx = run_study(spec, out=args.out, n_jobs=args.n_jobs, backend=args.backend, scheduler=args.scheduler,
-                    samples=args.samples, quick=args.quick, quiet=args.quiet,
-                    figures=not args.no_figures)
-    if not args.quiet:
-        print(ctx.summary_text if getattr(ctx, "summary_text", None) else f"wrote {ctx.out}")
-    return 0
 
 
 def main(argv=None) -> int:

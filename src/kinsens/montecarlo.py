@@ -268,9 +268,13 @@ def _point_method(m, mech, model, q, X, active, pose_seeds, cfg):
                 if m == "efast":
                     r = fast_analyze.analyze(prob, Y[p, k], M=4, num_resamples=cfg.bootstrap,
                                              conf_level=cfg.conf_level, seed=s)
+                elif np.ptp(Y[p, k]) == 0.0:  # a constant output has no density to compare
+                    continue
                 else:
                     r = delta_analyze.analyze(prob, Xa, Y[p, k], num_resamples=min(cfg.bootstrap, 20),
                                               conf_level=cfg.conf_level, seed=s)
+                    r = {"delta": r["delta_raw"], "delta_conf": r["delta_raw_conf"], "S1": r["S1"],
+                         "S1_conf": r["S1_conf"]}
             for key in keys:
                 out[f"{m}_{key}"][p, k] = r[key]
                 out[f"{m}_{key}_conf"][p, k] = r[f"{key}_conf"]

@@ -7,6 +7,7 @@ partial (and an existing report is replaced only by a complete one).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -232,10 +233,11 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
     t0 = time.perf_counter()
     cfg = mc_config(spec, n_jobs=n_jobs, backend=backend, samples=samples, quick=quick, progress=not quiet)
     ctx = prepare(spec)
-    ctx.mc_config = cfg
+    ctx.mc_config, ctx.quick = cfg, quick
+    ctx.mc_design_samples = (min(spec.mc_samples, 512) if quick else spec.mc_samples) if spec.methods else None
     _deterministic(ctx)
     ctx.vital_mask = _vital(ctx)
-    _design(ctx, monte_carlo=bool(spec.methods), n_samples=min(spec.mc_samples, 512) if quick else spec.mc_samples)
+    _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
     if spec.methods:
         client = _dask_client(scheduler or spec.scheduler) if cfg.backend == "dask" else None
         try:
@@ -263,6 +265,9 @@ def _manifest(ctx: StudyContext) -> dict:
         "vital": [n for n, v in zip(ctx.mechanism.source_names, ctx.vital_mask) if v],
         "limit_violations": [{"pose": a, "note": b} for a, b in ctx.workspace.violations() + ctx.points.violations()],
         "versions": _versions(),
+        "quick": bool(getattr(ctx, "quick", False)),
+        "monte_carlo": dataclasses.asdict(ctx.mc_config) if spec.methods else None,
+        "mc_design_samples": getattr(ctx, "mc_design_samples", None),
         "wall_time_s": round(ctx.wall_time_s, 3),
         "files": sorted(f"{k}.csv" for k in ctx.frames) + sorted(f"{k}.png" for k in ctx.figures),
     }
