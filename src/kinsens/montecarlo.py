@@ -591,6 +591,7 @@ def _aggregate(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:
 
 
 def _convergence(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:
+    """Aggregated Sobol indices at N/16 ... N, from sub-samples of the same design."""
     rows = []
     good = ~np.isnan(pp["sobol_variance"][:, 0])
     sizes = sorted(pp["sobol_conv"]) + [cfg.samples]
@@ -600,9 +601,9 @@ def _convergence(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:
         else:
             S1, ST, V = pp["sobol_conv"][n]
             S1, ST = _expand_sources(S1, active), _expand_sources(ST, active)
-        for k, out in enumerate(outputs):
+        for name, ks in _targets(outputs):
             for index, S in (("S1", S1), ("ST", ST)):
-                g = aggregate_gamboa(S[good, k], V[good, k])
+                g = aggregate_gamboa(_stack(S[good], ks), _stack(V[good], ks))
                 for j, src in enumerate(mech.source_names):
-                    rows.append((model, n, out, src, index, float(g[j])))
+                    rows.append((model, n, name, src, index, float(g[j])))
     return pd.DataFrame(rows, columns=["model", "N", "output", "source", "index", "value"])

@@ -146,6 +146,7 @@ def study_figures(ctx) -> dict:
            if ("design", m, "monte-carlo") in ctx.results]
     if mcd:
         figs["fig_error_histograms"] = error_histograms(mcd)
+    figs.update(report_figures(ctx))
     return figs
 
 
@@ -222,3 +223,302 @@ def error_histograms(design_results, labels=None):
             ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+# --------------------------------------------------------------------------- #
+# ranking comparison, design review and convergence figures (issue 4)
+# --------------------------------------------------------------------------- #
+__all__ += ["rank_chart", "agreement_heatmap", "tornado", "p95_map", "convergence_plot", "convergence_stability",
+            "report_figures"]
+
+
+def _panels(n, ax, figsize, nrows=None):
+    """``n`` axes: a new figure, or ``ax`` (one axes, or a sequence of ``n``) on an existing one."""
+    if ax is None:
+        nrows = nrows or 1
+        fig, axes = plt.subplots(nrows, int(np.ceil(n / nrows)), figsize=figsize, squeeze=False)
+        axes = list(axes.flat)
+        for a in axes[n:]:
+            a.axis("off")
+        return fig, axes[:n]
+    axes = list(np.atleast_1d(ax))
+    if len(axes) != n:
+        raise ValueError(f"The 'ax' parameter must hold {n} axes (one per model). Got {len(axes)} instead.")
+    return axes[0].figure, axes
+
+
+def rank_chart(ranking, ax=None):
+    """Rank comparison across methods: one heatmap of ``rank_in_group`` per model.
+
+    Rows are the sources (grouped by unit group, ordered by their mean rank
+    over the methods), columns the ranking methods. Every cell shows the
+    rank within the unit group; a ``?`` and hatching mark entries that are not
+    statistically resolved (interval overlapping a neighbour's, or tied);
+    ``–`` a missing score. ``ranking`` is the ranking.csv frame.
+    """
+    models = list(dict.fromkeys(ranking["model"]))
+    methods = list(dict.fromkeys(ranking["method"]))
+    n_src = ranking["source"].nunique()
+    fig, axes = _panels(len(models), ax, (0.62 * len(methods) + 3.0, (0.34 * n_src + 1.6) * len(models)),
+                        nrows=len(models))
+    cmap = plt.get_cmap("viridis").with_extremes(bad="#dddddd")
+    for a, m in zip(axes, models):
+        sub = ranking[ranking["model"] == m]
+        order = (sub.groupby(["group", "source"], sort=False)["rank_in_group"].mean().reset_index())
+        group_order = {g: i for i, g in enumerate(dict.fromkeys(sub["group"].sort_values(key=lambda s: s != "linear")))}
+        order["g"] = order["group"].map(group_order)
+        order = order.sort_values(["g", "rank_in_group", "source"], kind="stable")
+        srcs = list(order["source"])
+        piv = sub.pivot_table(index="source", columns="method", values="rank_in_group", aggfunc="first")
+        piv = piv.reindex(index=srcs, columns=methods)
+        res = sub.pivot_table(index="source", columns="method", values="resolved", aggfunc="first")
+        res = res.reindex(index=srcs, columns=methods)
+        vals = piv.to_numpy(dtype=float)
+        vmax = np.nanmax(vals) if np.isfinite(vals).any() else 1.0
+        a.imshow(np.ma.masked_invalid(vals), cmap=cmap, vmin=1, vmax=max(vmax, 2), aspect="auto",
+                 interpolation="nearest")
+        for i in range(len(srcs)):
+            for j in range(len(methods)):
+                v = vals[i, j]
+                if not np.isfinite(v):
+                    a.text(j, i, "–", ha="center", va="center", fontsize=7, color="k")
+                    continue
+                ok = bool(res.iat[i, j]) if res.iat[i, j] == res.iat[i, j] else False
+                frac = (v - 1) / max(vmax - 1, 1)
+                a.text(j, i, f"{int(v)}{'' if ok else '?'}", ha="center", va="center", fontsize=8,
+                       color="white" if frac < 0.55 else "black", fontweight="bold" if ok else "normal")
+                if ok:  # resolved entries framed; unresolved ones carry the '?'
+                    a.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, lw=1.4, edgecolor="k"))
+        groups = list(order["group"])
+        for i in range(1, len(groups)):
+            if groups[i] != groups[i - 1]:
+                a.axhline(i - 0.5, color="k", lw=1.5)
+        a.set_xticks(range(len(methods)), methods, rotation=45, ha="right", fontsize=8)
+        a.set_yticks(range(len(srcs)), [f"{s} ({g[:3]})" for s, g in zip(srcs, groups)], fontsize=8)
+        a.set_title(f"{m}: rank within the unit group (1 = most important; '?' = not resolved: tied or "
+                    f"overlapping intervals)", fontsize=9)
+    if ax is None:  # room for the rotated method names between the panels (no tight_layout: many texts)
+        fig.subplots_adjust(hspace=1.4 / (0.34 * n_src + 1.6) + 0.12)
+    return fig
+
+
+def agreement_heatmap(agreement, ax=None):
+    """Kendall τ between the rankings of every (model, method) pair.
+
+    ``agreement`` is the agreement.csv frame (one row per unordered pair);
+    the matrix is symmetric with a unit diagonal; blank cells are undefined
+    (constant ranking).
+    """
+    combos = list(dict.fromkeys(list(zip(agreement["model_a"], agreement["method_a"]))
+                                + list(zip(agreement["model_b"], agreement["method_b"]))))
+    model_order = {m: i for i, m in enumerate(dict.fromkeys(c[0] for c in combos))}
+    combos = sorted(combos, key=lambda c: model_order[c[0]])  # stable: methods keep their order
+    idx = {c: i for i, c in enumerate(combos)}
+    n = len(combos)
+    M = np.full((n, n), np.nan)
+    np.fill_diagonal(M, 1.0)
+    for r in agreement.itertuples():
+        i, j = idx[(r.model_a, r.method_a)], idx[(r.model_b, r.method_b)]
+        M[i, j] = M[j, i] = r.kendall_tau
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(0.42 * n + 3.2, 0.42 * n + 2.2))
+    else:
+        fig = ax.figure
+    cmap = plt.get_cmap("RdBu").with_extremes(bad="#eeeeee")
+    im = ax.imshow(np.ma.masked_invalid(M), cmap=cmap, vmin=-1, vmax=1, interpolation="nearest")
+    if n <= 30:  # the lower triangle carries the numbers (the matrix is symmetric)
+        for i in range(n):
+            for j in range(i):
+                if np.isfinite(M[i, j]):
+                    ax.text(j, i, f"{M[i, j]:.2f}", ha="center", va="center", fontsize=5.5,
+                            color="white" if abs(M[i, j]) > 0.6 else "black")
+    models = [c[0] for c in combos]
+    for i in range(1, n):
+        if models[i] != models[i - 1]:
+            ax.axhline(i - 0.5, color="k", lw=1.2)
+            ax.axvline(i - 0.5, color="k", lw=1.2)
+    labels = [f"{m} · {meth}" for m, meth in combos]
+    ax.set_xticks(range(n), labels, rotation=60, ha="right", fontsize=7)
+    ax.set_yticks(range(n), labels, fontsize=7)
+    fig.colorbar(im, ax=ax, fraction=0.04, label="Kendall τ (tau-b)")
+    ax.set_title("Agreement of the rankings: Kendall τ of every (model, method) pair", fontsize=9)
+    return fig
+
+
+def tornado(contributors, ax=None):
+    """Contributor chart at the worst pose of each model (design review).
+
+    Horizontal bars, sorted: the Sobol total index of the error norm with its
+    bootstrap half-width, and beside it the linearised variance contribution
+    (error components jointly). ``contributors`` is the contributors.csv frame.
+    """
+    models = list(dict.fromkeys(contributors["model"]))
+    n_src = contributors["source"].nunique()
+    fig, axes = _panels(len(models), ax, (5.6 * len(models), 0.32 * n_src + 1.6))
+    has_sobol = "sobol_ST_norm" in contributors
+    for a, m in zip(axes, models):
+        sub = contributors[contributors["model"] == m]
+        key = "sobol_ST_norm" if has_sobol else "linear"
+        sub = sub.sort_values(key, ascending=True, kind="stable")
+        y = np.arange(len(sub))
+        h = 0.4 if has_sobol else 0.7
+        if has_sobol:
+            err = sub["sobol_ST_norm_conf"].to_numpy(dtype=float)
+            a.barh(y + h / 2, sub["sobol_ST_norm"], h, xerr=np.nan_to_num(err), capsize=2,
+                   color=MODEL_COLORS.get(m, "#555555"), label="Sobol ST of the error norm (± half-width)")
+        a.barh(y - h / 2 if has_sobol else y, sub["linear"], h, color="#aaaaaa", edgecolor="k", lw=0.4,
+               label="linear contribution J²σ²/ΣJ²σ² (components)")
+        a.set_yticks(y, sub["source"], fontsize=8)
+        a.set_xlim(left=0)
+        a.axvline(0, color="k", lw=0.6)
+        a.grid(axis="x", alpha=0.3)
+        a.set_xlabel("share of the error variance")
+        a.set_title(f"{m}: contributors at the worst pose {sub['pose'].iloc[0]}", fontsize=9)
+        a.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    return fig
+
+
+def _grid_coords(workspace):
+    nx, nz = workspace.grid_shape
+    P = np.asarray(workspace.points)
+    return P[:, 0].reshape(nx, nz), P[:, -1].reshape(nx, nz)
+
+
+def p95_map(review, workspace, ax=None):
+    """P95 error norm over the rectangular workspace, per model, with the spec
+    contour (``p95 = spec_mm``) and the worst pose marked. ``review`` is the
+    design_review.csv frame."""
+    if workspace.grid_shape is None:
+        raise ValueError("p95_map needs a rectangular workspace grid.")
+    X, Z = _grid_coords(workspace)
+    models = list(dict.fromkeys(review["model"]))
+    fig, axes = _panels(len(models), ax, (5.4 * len(models), 3.8))
+    labels = list(workspace.labels)
+    for a, m in zip(axes, models):
+        sub = review[review["model"] == m].set_index("pose")
+        p95 = sub["p95_mm"].reindex(labels).to_numpy(dtype=float).reshape(X.shape)
+        spec = float(sub["spec_mm"].iloc[0])
+        im = a.pcolormesh(X, Z, p95, shading="nearest", cmap="magma_r")
+        fig.colorbar(im, ax=a, label="P95 error norm [mm]")
+        finite = p95[np.isfinite(p95)]
+        if X.shape[0] > 1 and X.shape[1] > 1 and finite.size and finite.min() < spec < finite.max():
+            cs = a.contour(X, Z, p95, levels=[spec], colors="cyan", linewidths=1.5)
+            a.clabel(cs, fmt=f"spec {spec:g} mm", fontsize=7)
+        worst = sub[sub["worst"].astype(bool)]
+        if len(worst):
+            w = labels.index(worst.index[0])
+            a.plot(np.asarray(workspace.points)[w, 0], np.asarray(workspace.points)[w, -1], marker="X", ms=12,
+                   color="cyan", mec="k", ls="none", label=f"worst pose (P(meet) = {worst['p_meet'].iloc[0]:.3f})")
+            a.legend(fontsize=7, loc="upper right")
+        where = "everywhere above" if finite.size and finite.min() >= spec else (
+            "everywhere below" if finite.size and finite.max() <= spec else "contour at")
+        a.set_title(f"{m}: P95 of the error norm (spec {spec:g} mm: {where})", fontsize=9)
+        a.set_xlabel("x [mm]")
+        a.set_ylabel("z [mm] (down)")
+        if not a.yaxis_inverted():
+            a.invert_yaxis()
+    fig.tight_layout()
+    return fig
+
+
+def convergence_stability(convergence, output=None, index="ST", k=None):
+    """When does the ranking stop changing? One row per model.
+
+    For the sub-sample sizes of convergence.csv, the smallest N from which
+    (for every larger N as well) the top-``k`` set, the top source, and the
+    full order of the sources equal those at the largest N. ``output`` is the
+    joint components output when present, else ``"norm"`` (see
+    :func:`convergence_plot`). Returns a DataFrame: model, output, index, N_max,
+    top1, topk, k, N_top1_stable, N_topk_stable, N_order_stable.
+    """
+    import pandas as pd
+
+    output = output or _convergence_output(convergence)
+    rows = []
+    for m, sub in convergence[(convergence["output"] == output) & (convergence["index"] == index)].groupby(
+            "model", sort=False):
+        piv = sub.pivot_table(index="N", columns="source", values="value", aggfunc="first").sort_index()
+        sizes = list(piv.index)
+        kk = k if k is not None else min(3, piv.shape[1])
+        orders = [tuple(piv.columns[np.lexsort((np.asarray(piv.columns, dtype=str),
+                                                -np.nan_to_num(piv.loc[n].to_numpy(dtype=float), nan=-np.inf)))])
+                  for n in sizes]
+
+        def stable(f):
+            last = f(orders[-1])
+            first = len(sizes) - 1
+            while first > 0 and f(orders[first - 1]) == last:
+                first -= 1
+            return int(sizes[first])
+
+        rows.append({"model": m, "output": output, "index": index, "N_max": int(sizes[-1]),
+                     "top1": orders[-1][0], "topk": ", ".join(orders[-1][:kk]), "k": kk,
+                     "N_top1_stable": stable(lambda o: o[0]),
+                     "N_topk_stable": stable(lambda o: frozenset(o[:kk])),
+                     "N_order_stable": stable(lambda o: o)})
+    return pd.DataFrame(rows)
+
+
+def _convergence_output(convergence):
+    outs = list(dict.fromkeys(convergence["output"]))
+    joint = [o for o in outs if len(o) > 1 and o != "norm"]
+    return joint[0] if joint else ("norm" if "norm" in outs else outs[0])
+
+
+def convergence_plot(convergence, output=None, index="ST", k=None, ax=None):
+    """Aggregated Sobol index versus the base sample size N (log2 axis), one
+    panel per model, one line per source; the dashed line marks the N from
+    which the top-``k`` set no longer changes (:func:`convergence_stability`).
+
+    ``output`` defaults to the joint components output (e.g. ``"xz"``) when
+    convergence.csv has it, else the error norm.
+    """
+    output = output or _convergence_output(convergence)
+    df = convergence[(convergence["output"] == output) & (convergence["index"] == index)]
+    models = list(dict.fromkeys(df["model"]))
+    stab = convergence_stability(convergence, output, index, k).set_index("model")
+    fig, axes = _panels(len(models), ax, (5.6 * len(models), 3.9))
+    cmap = plt.get_cmap("tab20")
+    for a, m in zip(axes, models):
+        sub = df[df["model"] == m]
+        srcs = list(dict.fromkeys(sub["source"]))
+        final = sub[sub["N"] == sub["N"].max()].set_index("source")["value"]
+        top = set(final.sort_values(ascending=False).index[: int(stab.loc[m, "k"])])
+        for j, s in enumerate(srcs):
+            line = sub[sub["source"] == s].sort_values("N")
+            a.plot(line["N"], line["value"], "o-" if s in top else ".-", color=cmap(j % 20), ms=4 if s in top else 3,
+                   lw=1.6 if s in top else 0.8, label=s)
+        a.set_xscale("log", base=2)
+        n_stab = int(stab.loc[m, "N_topk_stable"])
+        a.axvline(n_stab, color="k", ls="--", lw=0.8)
+        right = n_stab >= sub["N"].max() / 2
+        a.annotate(f"top-{int(stab.loc[m, 'k'])} fixed from N = {n_stab}", (n_stab, 1.0),
+                   xycoords=("data", "axes fraction"), xytext=(-3 if right else 3, -10), textcoords="offset points",
+                   fontsize=7, ha="right" if right else "left")
+        a.set_xlabel("base sample size N (sub-samples of the same design)")
+        a.set_ylabel(f"aggregated Sobol {index} ({output})")
+        a.set_title(f"{m}: Sobol {index} of '{output}' vs N", fontsize=9)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=6, ncol=2, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    return fig
+
+
+def report_figures(ctx) -> dict:
+    """The ranking, design-review and convergence figures of a study (those whose data exist)."""
+    figs = {}
+    f = ctx.frames
+    k = int(np.count_nonzero(ctx.vital_mask)) if ctx.vital_mask is not None else None
+    if "ranking" in f and len(f["ranking"]):
+        figs["fig_rank_chart"] = rank_chart(f["ranking"])
+    if "agreement" in f and len(f["agreement"]):
+        figs["fig_agreement"] = agreement_heatmap(f["agreement"])
+    if "contributors" in f and len(f["contributors"]):
+        figs["fig_tornado"] = tornado(f["contributors"])
+    if "design_review" in f and len(f["design_review"]) and ctx.workspace.grid_shape is not None:
+        figs["fig_p95_map"] = p95_map(f["design_review"], ctx.workspace)
+    if "convergence" in f and len(f["convergence"]):
+        n_src = f["convergence"]["source"].nunique()
+        figs["fig_convergence"] = convergence_plot(f["convergence"], k=min(k, n_src) if k else None)
+    return figs

@@ -233,6 +233,7 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
     t0 = time.perf_counter()
     cfg = mc_config(spec, n_jobs=n_jobs, backend=backend, samples=samples, quick=quick, progress=not quiet)
     ctx = prepare(spec)
+    ctx.t0 = t0
     ctx.mc_config, ctx.quick = cfg, quick
     ctx.mc_design_samples = (min(spec.mc_samples, 512) if quick else spec.mc_samples) if spec.methods else None
     _deterministic(ctx)
@@ -268,8 +269,9 @@ def _manifest(ctx: StudyContext) -> dict:
         "quick": bool(getattr(ctx, "quick", False)),
         "monte_carlo": dataclasses.asdict(ctx.mc_config) if spec.methods else None,
         "mc_design_samples": getattr(ctx, "mc_design_samples", None),
-        "wall_time_s": round(ctx.wall_time_s, 3),
-        "files": sorted(f"{k}.csv" for k in ctx.frames) + sorted(f"{k}.png" for k in ctx.figures),
+        "wall_time_s": round(ctx.wall_time_s, 3),  # computation; total_time_s adds figures and report
+        "files": sorted(f"{k}.csv" for k in ctx.frames) + sorted(f"{k}.png" for k in ctx.figures)
+        + ["report.html", "summary.md"],
     }
 
 
@@ -291,6 +293,13 @@ def write_outputs(ctx: StudyContext, out: Path, figures: bool = True) -> Path:
 
                 plt.close(fig)
         (tmp / "manifest.json").write_text(json.dumps(_manifest(ctx), indent=2))
+        from .report import write_report
+
+        ctx.summary_text = write_report(ctx, tmp)
+        # the total wall time, figures and report included
+        manifest = json.loads((tmp / "manifest.json").read_text())
+        manifest["total_time_s"] = round(time.perf_counter() - ctx.t0, 3)
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
         if out.exists():
             old = out.with_name(f".{out.name}.old")
             shutil.rmtree(old, ignore_errors=True)

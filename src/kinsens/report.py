@@ -1,0 +1,975 @@
+"""The study report: ``report.html`` (self-contained) and ``summary.md``.
+
+:func:`write_report` is called once the folder holds every CSV of
+``ctx.frames`` (``<key>.csv``) and every figure of ``ctx.figures``. Every table
+of the report is rendered from the same DataFrame as a CSV of the folder and
+names it in its caption; every number in the prose is read from those frames
+(and names the CSV). Figures are embedded as base64 data URIs and the CSS is
+inline, so the page opens offline and can be mailed as one file.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .comparison import design_statements
+
+__all__ = ["write_report", "summary_text", "PAPER_FIG14", "SECTIONS"]
+
+#: the paper's published precision-design numbers (Fig. 14, chain-sum, deterministic)
+PAPER_FIG14 = {"baseline_mm": 2.61, "vital_reduced_pct": 51.8, "nonvital_reduced_pct": 38.16}
+#: the paper's setting, under which PAPER_FIG14 applies
+PAPER_SETTING = {"geometry": {"La1": 400.0, "La2": 400.0, "Lb1": 600.0, "Lb2": 600.0, "D1": 150.0, "D2": 150.0,
+                              "d1": 25.0, "d2": 25.0},
+                 "vital": {"Lb1", "Lb2", "phi21", "phi22"}, "reduce_factor": 10.0, "linear": 0.1, "angular": 0.1}
+GEOMETRY_NOTE = ("The paper publishes no dimensions; this geometry is inferred from its verification figures "
+                 "(DESIGN.md §3).")
+SECTIONS = ("1. Study and assumptions", "2. Deterministic indices", "3. Monte-Carlo validation",
+            "4. Ranking comparison", "5. Verdict", "6. Precision design", "7. Design review", "8. Convergence")
+#: the paper's index (the verdict reports it first), then the Monte-Carlo reference
+PAPER_METHODS = ("G_norm", "G_z")
+MC_METHOD = "sobol_ST"
+
+MODEL_TEXT = {
+    "chain-sum": ("the paper's model (eq. 25–30): every kinematic chain is treated as an open serial chain; each "
+                  "source moves the end-effector by its own chain's derivative and the contributions of the chains "
+                  "are added."),
+    "closed-loop": ("the physical machine: the motors are held at their nominal inverse-kinematics angles, the "
+                    "geometry is perturbed, and the end-effector is where the closure of the perturbed machine puts "
+                    "it (a machine that cannot assemble is counted as a failure). Linearised by the implicit-function "
+                    "theorem."),
+}
+
+FIGURE_TEXT = {
+    "fig_G": "Workspace mean G of SI per source (paper eq. 23, Figs. 6–9), both models side by side. G is signed: "
+             "mirrored sources cancel in x. Units mm/mm (linear sources) and mm/rad (angular sources).",
+    "fig_VG": "Workspace variance VG of SI per source (paper eq. 24), both models side by side.",
+    "fig_SI_map": "‖SI‖ of every source over the workspace grid ({model} model); x across, z down.",
+    "fig_sobol": "Workspace-aggregated Sobol S1 (light) and ST (dark) of the exact error, both models, with "
+                 "bootstrap intervals; one panel per output (the joint components output is the multivariate index "
+                 "over the components and the poses).",
+    "fig_dominant_source": "Source with the largest Sobol ST of the error norm at every pose of the grid.",
+    "fig_error_histograms": "Exact error norm of the sampled machines (filled) against the linear prediction "
+                            "‖J δP‖ of the same machines (line), at the centre point and at the point of the largest "
+                            "mean error, baseline tolerances.",
+    "fig_rank_chart": "Rank of every source within its unit group, per method (columns) and model (panels). A "
+                      "'?' marks a rank that is not statistically resolved (tied score or overlapping interval "
+                      "with a neighbour); framed cells are resolved.",
+    "fig_agreement": "Kendall τ (tau-b) between the rankings of every (model, method) pair; 1 = same order.",
+    "fig_precision_design": "Mean error over the representative points with every source at its tolerance "
+                            "(baseline), with the claimed vital sources reduced, and with the others reduced "
+                            "(paper Fig. 14), every model and evaluation.",
+    "fig_points_deterministic": "Error norm at each representative point per scenario, deterministic evaluation "
+                                "‖J δP‖ with δP = +t (paper Figs. 10–12).",
+    "fig_points_monte-carlo": "Mean exact error norm of the sampled machines at each representative point per "
+                              "scenario (Monte-Carlo evaluation).",
+    "fig_p95_map": "95th percentile of the error norm over the workspace, per model, with the contour "
+                   "P95 = spec and the worst pose (lowest probability of meeting the spec) marked.",
+    "fig_tornado": "Contributors at the worst pose of each model: Sobol ST of the error norm with its bootstrap "
+                   "half-width, and the linearised variance contribution of the error components beside it.",
+    "fig_convergence": "Workspace-aggregated Sobol ST versus the base sample size N (sub-samples of the same "
+                       "design, log2 axis), one line per source; the dashed line marks the N from which the top-k "
+                       "set no longer changes.",
+}
+
+CSS = """
+:root { --ink:#1d232b; --mute:#5b6673; --line:#d7dde4; --accent:#1f5fa8; --warn-bg:#fff6d6; --warn:#a87800;
+        --ok:#1e7b34; --bad:#b3261e; }
+* { box-sizing: border-box; }
+body { font: 15px/1.5 -apple-system, "Segoe UI", Roboto, "DejaVu Sans", Helvetica, Arial, sans-serif;
+       color: var(--ink); margin: 0; background: #f4f6f8; }
+main { max-width: 1180px; margin: 0 auto; padding: 24px 32px 64px; background: #fff; }
+h1 { font-size: 26px; margin: 8px 0 4px; }
+h2 { font-size: 21px; margin: 40px 0 10px; padding-top: 10px; border-top: 2px solid var(--line); color: var(--accent); }
+h3 { font-size: 16px; margin: 22px 0 6px; }
+p, li { max-width: 980px; }
+.sub { color: var(--mute); margin-top: 0; }
+.note { background: var(--warn-bg); border-left: 5px solid var(--warn); padding: 10px 14px; margin: 14px 0;
+        font-weight: 600; }
+.info { background: #eef4fb; border-left: 5px solid var(--accent); padding: 8px 14px; margin: 12px 0; }
+.glance { border: 1px solid var(--line); border-radius: 6px; padding: 6px 18px; margin: 16px 0; background: #fbfcfd; }
+.glance li { margin: 3px 0; }
+nav ol { columns: 2; margin: 6px 0; }
+nav a, a { color: var(--accent); text-decoration: none; }
+blockquote { margin: 8px 0; padding: 6px 14px; border-left: 4px solid var(--line); color: var(--mute);
+             white-space: pre-wrap; font-size: 13px; }
+figure { margin: 14px 0 22px; }
+figure.fig img { max-width: 100%; height: auto; display: block; border: 1px solid var(--line); }
+figcaption { font-size: 12.5px; color: var(--mute); margin-top: 4px; }
+.scroll { overflow-x: auto; max-width: 100%; }
+table.data { border-collapse: collapse; font-size: 12.5px; margin: 4px 0; }
+table.data th, table.data td { border: 1px solid var(--line); padding: 3px 7px; text-align: left;
+                               vertical-align: top; }
+table.data td:first-child { white-space: nowrap; }
+table.data td.n { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+table.data th { background: #eef1f4; font-weight: 600; }
+.row { display: flex; flex-wrap: wrap; gap: 0 36px; align-items: flex-start; }
+.row > figure.tbl { display: table; margin-top: 4px; }
+.row > figure.tbl > figcaption { display: table-caption; caption-side: bottom; }
+table.data tbody tr:nth-child(even) { background: #f8f9fa; }
+details { margin: 8px 0 16px; }
+details > summary { cursor: pointer; color: var(--accent); font-size: 13.5px; }
+code { background: #f0f2f4; padding: 0 4px; border-radius: 3px; font-size: 13px; }
+.status-confirmed { color: var(--ok); font-weight: 600; }
+.status-refuted { color: var(--bad); font-weight: 600; }
+footer { margin-top: 40px; font-size: 12.5px; color: var(--mute); }
+"""
+
+
+# --------------------------------------------------------------------------- #
+# small helpers
+# --------------------------------------------------------------------------- #
+def _e(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _num(v, digits: int = 4) -> str:
+    """A number with ``digits`` significant digits ('–' for NaN/None)."""
+    if v is None:
+        return "–"
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    if not np.isfinite(f):
+        return "–"
+    if f == 0:
+        return "0"
+    if abs(f) >= 1e5 or abs(f) < 1e-3:
+        return f"{f:.{digits - 1}e}"
+    return f"{f:.{digits}g}"
+
+
+def _pct(v) -> str:
+    return "–" if v is None or not np.isfinite(v) else f"{v:.1f} %"
+
+
+def _pm(v, c, d: int = 3) -> str:
+    if c is None or not np.isfinite(c):
+        return f"{v:.{d}f}"
+    return f"{v:.{d}f} ± {c:.{d}f}"
+
+
+def _names(cell) -> list[str]:
+    """A comma-separated source list of verdict.csv ('' / NaN = none)."""
+    if cell is None or (isinstance(cell, float) and np.isnan(cell)):
+        return []
+    return [s for s in str(cell).split(",") if s]
+
+
+def _md(text: str) -> str:
+    """Escape ``text`` for HTML and render its ``*emphasis*``."""
+    return re.sub(r"\*([^*]+)\*", r"<em>\1</em>", _e(text))
+
+
+def _list(names) -> str:
+    names = list(names)
+    return ", ".join(names) if names else "none"
+
+
+def _better(pct: float) -> str:
+    """An improvement percentage in words."""
+    if not np.isfinite(pct):
+        return "–"
+    return f"{pct:.1f} % lower" if pct >= 0 else f"{-pct:.1f} % higher (worse)"
+
+
+def _joint(mech) -> str:
+    return "".join(mech.outputs)
+
+
+def _claimed(ctx) -> list[str]:
+    if ctx.vital_mask is None:
+        return []
+    return [n for n, v in zip(ctx.mechanism.source_names, ctx.vital_mask) if v]
+
+
+def _study_comment(text: str) -> str:
+    """The leading comment block of the study file (what the study asks)."""
+    lines = []
+    for line in text.splitlines():
+        s = line.strip()
+        if s.startswith("#"):
+            lines.append(s.lstrip("#").strip())
+        elif s == "" and lines:
+            break
+        elif s:
+            break
+    return "\n".join(lines).strip()
+
+
+def _coords(frame: pd.DataFrame, mech) -> list[str]:
+    return [f"{o}_mm" for o in mech.outputs if f"{o}_mm" in frame.columns]
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _html_table(frame: pd.DataFrame, digits: int = 4) -> str:
+    """``frame`` as an HTML table: escaped text left-aligned, numbers right-aligned with ``digits``
+    significant digits, '–' for missing values."""
+    head = "".join(f"<th>{_e(c)}</th>" for c in frame.columns)
+    rows = []
+    for rec in frame.itertuples(index=False, name=None):
+        cells = []
+        for v in rec:
+            if v is None or (isinstance(v, float) and np.isnan(v)) or v is pd.NA:
+                cells.append('<td class="n">–</td>')
+            elif _is_number(v):
+                cells.append(f'<td class="n">{_e(_num(v, digits))}</td>')
+            else:
+                cells.append(f"<td>{_e(v).replace(',', ',<wbr>')}</td>")
+        rows.append(f"<tr>{''.join(cells)}</tr>")
+    return f'<table class="data"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>'
+
+
+def _columns(frame: pd.DataFrame, max_rows: int = 8) -> pd.DataFrame:
+    """A long two-column (name, value) table folded into side-by-side column pairs."""
+    n = len(frame)
+    if n <= max_rows + 2:
+        return frame
+    k = int(np.ceil(n / max_rows))
+    parts = []
+    for i in range(k):
+        part = frame.iloc[i * max_rows:(i + 1) * max_rows].reset_index(drop=True)
+        part.columns = [f"{c}{' ' * i}" for c in frame.columns]  # unique, same header text
+        parts.append(part)
+    return pd.concat(parts, axis=1).astype(object).where(lambda x: x.notna(), "")
+
+
+def _text_values(rows) -> pd.DataFrame:
+    """A (setting, value) table with every value as text (left-aligned)."""
+    return pd.DataFrame([(k, _num(v, 6) if _is_number(v) else str(v)) for k, v in rows], columns=["setting", "value"])
+
+
+class _Doc:
+    """Collects the HTML and the CSV files its captions cite."""
+
+    def __init__(self, folder: Path, figures: dict):
+        self.folder, self.figures = folder, figures
+        self.parts: list[str] = []
+        self.cited: set[str] = set()
+        self.shown: list[str] = []
+
+    def add(self, s: str) -> None:
+        self.parts.append(s)
+
+    def p(self, text: str, cls: str | None = None) -> None:
+        self.add(f'<p{f" class={chr(34)}{cls}{chr(34)}" if cls else ""}>{text}</p>')
+
+    def h(self, level: int, text: str, ident: str | None = None) -> None:
+        self.add(f'<h{level}{f" id={chr(34)}{ident}{chr(34)}" if ident else ""}>{_e(text)}</h{level}>')
+
+    def table(self, frame: pd.DataFrame, source: str, caption: str = "", *, digits: int = 4, index: bool = False,
+              details: str | None = None) -> None:
+        """A table rendered from ``frame``; ``source`` names the CSV (or the file) it comes from."""
+        for name in re.findall(r"[\w.-]+\.csv", source):
+            self.cited.add(name)
+        body = _html_table(frame.reset_index() if index else frame, digits)
+        cap = f"{_e(caption)} " if caption else ""
+        block = (f'<figure class="tbl"><div class="scroll">{body}</div>'
+                 f"<figcaption>{cap}Source: {_e(source)}</figcaption></figure>")
+        if details:
+            block = f"<details><summary>{_e(details)}</summary>{block}</details>"
+        self.add(block)
+
+    def figure(self, key: str, caption: str | None = None) -> bool:
+        """Embed ``key``'s PNG as a data URI; False (nothing added) when the study has no such figure."""
+        name = self.figures.get(key)
+        if not name or not (self.folder / name).is_file():
+            return False
+        data = base64.b64encode((self.folder / name).read_bytes()).decode("ascii")
+        cap = caption if caption is not None else FIGURE_TEXT.get(key, "")
+        self.add(f'<figure class="fig"><img alt="{_e(key)}" src="data:image/png;base64,{data}">'
+                 f"<figcaption>{_e(cap)} File: {_e(name)}</figcaption></figure>")
+        self.shown.append(key)
+        return True
+
+    def row(self, open_: bool = True) -> None:
+        """Start (or end) a row of side-by-side blocks."""
+        self.add('<div class="row">' if open_ else "</div>")
+
+    def html(self) -> str:
+        return "\n".join(self.parts)
+
+
+# --------------------------------------------------------------------------- #
+# facts read from the frames (shared by the report and the summary)
+# --------------------------------------------------------------------------- #
+def _zero_columns(indices: pd.DataFrame) -> dict[str, list[str]]:
+    """{model: sources whose G and VG vanish in every direction} (indices.csv), only where
+    another model gives the same source a non-zero column."""
+    out = {}
+    scale = np.nanmax(np.abs(indices["G"].to_numpy(dtype=float))) or 1.0
+    zero = (indices.assign(z=(indices["G"].abs() <= 1e-12 * scale) & (indices["VG"].abs() <= 1e-24 * scale**2))
+            .groupby(["model", "source"], sort=False)["z"].all())
+    for model in dict.fromkeys(indices["model"]):
+        zs = [s for (m, s), z in zero.items() if m == model and z]
+        rest = [m for m in dict.fromkeys(indices["model"]) if m != model]
+        others = [s for s in zs if any(not zero.get((m, s), True) for m in rest)]
+        if others:
+            out[model] = others
+    return out
+
+
+def _models_coincide(indices: pd.DataFrame) -> bool:
+    models = list(dict.fromkeys(indices["model"]))
+    if len(models) < 2:
+        return False
+    piv = indices.pivot_table(index=["source", "direction"], columns="model", values="G", aggfunc="first")
+    a = piv[models[0]].to_numpy(dtype=float)
+    return all(np.allclose(a, piv[m].to_numpy(dtype=float), rtol=1e-9, atol=1e-12) for m in models[1:])
+
+
+def _design_row(design: pd.DataFrame, model: str, evaluation: str) -> dict | None:
+    sub = design[(design["model"] == model) & (design["evaluation"] == evaluation)].set_index("scenario")
+    if not len(sub):
+        return None
+    return {"baseline_mm": float(sub.loc["baseline", "mean_error_mm"]),
+            "vital_reduced_pct": float(sub.loc["vital_reduced", "improvement_pct"]),
+            "nonvital_reduced_pct": float(sub.loc["nonvital_reduced", "improvement_pct"])}
+
+
+def _paper_setting(ctx) -> tuple[bool, list[str]]:
+    """Is this study the paper's setting (so that PAPER_FIG14 applies)? And how does it differ?"""
+    mech, spec = ctx.mechanism, ctx.spec
+    if mech.name != "par2":
+        return False, ["not the par2 mechanism"]
+    diffs = []
+    geo = mech.geometry()
+    if any(abs(geo.get(k, np.nan) - v) > 1e-9 for k, v in PAPER_SETTING["geometry"].items()):
+        diffs.append("geometry differs from the inferred reference geometry")
+    if set(_claimed(ctx)) != PAPER_SETTING["vital"]:
+        diffs.append("claimed vital set differs from the paper's (Lb1, Lb2, phi21, phi22)")
+    if abs(float(spec.reduce_factor) - PAPER_SETTING["reduce_factor"]) > 1e-12:
+        diffs.append(f"reduce factor {spec.reduce_factor:g} instead of 10")
+    tol = ctx.tolerances.to_frame()
+    for g in ("linear", "angular"):
+        if not np.allclose(tol.loc[tol["group"] == g, "tolerance"], PAPER_SETTING[g]):
+            diffs.append(f"{g} tolerances differ from ±{PAPER_SETTING[g]:g}")
+    if ctx.spec.points.get("xz") is not None:
+        diffs.append("representative points differ from the paper's 13")
+    return not diffs, diffs
+
+
+def _gsa_joint(ctx, model: str, method: str, index: str) -> pd.DataFrame:
+    gsa = ctx.frames.get("gsa")
+    if gsa is None:
+        return gsa
+    sub = gsa[(gsa["model"] == model) & (gsa["method"] == method) & (gsa["index"] == index)
+              & (gsa["output"] == _joint(ctx.mechanism)) & (gsa["aggregation"] == "gamboa")]
+    if "poses" in sub:
+        sub = sub[sub["poses"] == "workspace"]
+    return sub
+
+
+def _top_sobol(ctx, model: str, n: int = 3) -> list[tuple[str, float, float]]:
+    sub = _gsa_joint(ctx, model, "sobol", "ST")
+    if sub is None or not len(sub):
+        return []
+    sub = sub.sort_values("value", ascending=False, kind="stable").head(n)
+    return [(r.source, float(r.value), float(r.conf)) for r in sub.itertuples()]
+
+
+def _verdict_sentence(row) -> str:
+    conf, ref, miss = _names(row.confirmed), _names(row.refuted), _names(row.missed)
+    s = f"confirms {int(row.n_confirmed)} of {int(row.k)} claimed vital sources ({_list(conf)})"
+    if ref:
+        s += f", refutes {_list(ref)}"
+    if miss:
+        s += f"; its own vital set adds {_list(miss)}"
+    unres = _names(getattr(row, "unresolved", None))
+    if unres:
+        s += f" (not resolved statistically: {_list(unres)})"
+    return s + f" — {row.status}"
+
+
+def _verdict_rows(ctx, model: str):
+    v = ctx.frames.get("verdict")
+    if v is None:
+        return []
+    sub = v[v["model"] == model].set_index("method", drop=False)
+    out = []
+    for m in (*PAPER_METHODS, MC_METHOD):
+        if m in sub.index:
+            out.append((m, sub.loc[m]))
+    return out
+
+
+def _method_label(method: str, ctx) -> str:
+    if method in PAPER_METHODS:
+        return f"the paper's index {method}"
+    if method == MC_METHOD:
+        return f"Sobol ST ({_joint(ctx.mechanism)}, exact error)"
+    return method
+
+
+def _headlines(ctx) -> list[str]:
+    """Plain sentences with the main results; markdown-ish text (no HTML)."""
+    f, spec = ctx.frames, ctx.spec
+    out = []
+    design = f.get("precision_design")
+    if design is not None:
+        for model in spec.models:
+            r = _design_row(design, model, "deterministic")
+            if r:
+                out.append(f"{model}, deterministic: baseline {r['baseline_mm']:.3f} mm; reducing the claimed vital "
+                           f"set makes the mean error {_better(r['vital_reduced_pct'])}, reducing the others "
+                           f"{_better(r['nonvital_reduced_pct'])} (precision_design.csv).")
+    claimed = _claimed(ctx)
+    for model in spec.models:
+        for m, row in _verdict_rows(ctx, model):
+            if m == "G_z" and "G_norm" in [x for x, _ in _verdict_rows(ctx, model)]:
+                continue
+            out.append(f"{model}: {_method_label(m, ctx)} confirms {int(row.n_confirmed)} of {int(row.k)} claimed "
+                       f"vital sources ({_list(_names(row.confirmed))}) — {row.status} (verdict.csv).")
+    zc = _zero_columns(f["indices"]) if "indices" in f else {}
+    for model, srcs in zc.items():
+        hit = [s for s in srcs if s in claimed]
+        out.append(f"{model}: {_list(srcs)} have identically zero columns (G = VG = 0 in every direction, "
+                   f"indices.csv)" + (f"; {_list(hit)} are claimed vital — on this model they cannot move the "
+                                      f"end-effector at all." if hit else "."))
+    c = f.get("contributors")
+    if c is not None and len(c):
+        for model, sub in c.groupby("model", sort=False):
+            out.append(f"{model}: {100 * float(sub['p_meet_all_poses'].iloc[0]):.1f} % of the sampled machines meet "
+                       f"the {spec.spec_mm:g} mm requirement at every pose (contributors.csv p_meet_all_poses).")
+    return out
+
+
+# --------------------------------------------------------------------------- #
+# sections
+# --------------------------------------------------------------------------- #
+def _sec_study(d: _Doc, ctx, manifest: dict | None) -> None:
+    spec, mech, f = ctx.spec, ctx.mechanism, ctx.frames
+    d.h(2, SECTIONS[0], "s1")
+    asks = spec.description or _study_comment(spec.text)
+    if asks:
+        d.add(f"<blockquote>{_e(asks)}</blockquote>")
+    d.h(3, "Mechanism, geometry and workspace")
+    if mech.geometry_inferred:
+        d.add(f'<div class="note">⚠ {_e(GEOMETRY_NOTE)}</div>')
+    d.p(f"Mechanism <code>{_e(mech.describe())}</code>; outputs {_e(', '.join(mech.outputs))} (mm); poses given in "
+        f"{'task space (solved by inverse kinematics)' if mech.task_space else 'joint space'}.")
+    geo = _columns(pd.DataFrame({"parameter": list(mech.geometry()), "value": list(mech.geometry().values())}))
+    d.row()
+    d.table(geo, "manifest.json (mechanism)", "Nominal geometry (lengths mm, angles rad).", digits=6)
+    ws = ctx.workspace
+    wrows = [(k, ", ".join(_num(x, 6) for x in v) if isinstance(v, (list, tuple)) else v)
+             for k, v in spec.workspace.items() if v is not None]
+    wrows.append(("poses (quadrature nodes)", ws.n_poses))
+    wrows.append(("rectangular grid (nx, nz)", "×".join(map(str, ws.grid_shape)) if ws.grid_shape else "no"))
+    d.table(_text_values(wrows), f"study file {spec.path} [workspace]",
+            "Workspace on which G, VG and the Monte-Carlo indices are computed.")
+    d.row(False)
+    pts = f.get("points")
+    if pts is not None and len(pts):
+        tab = pts.drop_duplicates("point")[["point", *_coords(pts, mech)]]
+        d.table(tab, "points.csv", f"The {len(tab)} representative points of the precision design (mm).",
+                digits=6, details=f"The {len(tab)} representative points (click to show)")
+    viol = ctx.workspace.violations() + ctx.points.violations()
+    if viol:
+        d.p(f"<b>{len(viol)} poses violate a joint limit</b> (reported, not hidden; they stay in the analysis):")
+        d.table(pd.DataFrame(viol, columns=["pose", "violation"]), "manifest.json (limit_violations)")
+    else:
+        d.p("No workspace pose or representative point violates a joint limit (manifest.json limit_violations).")
+
+    d.h(3, "Models, error sources and tolerances")
+    items = "".join(f"<li><b>{_e(m)}</b> — {_e(MODEL_TEXT.get(m, ''))}</li>" for m in spec.models)
+    d.add(f"<ul>{items}</ul>")
+    if "indices" in f and _models_coincide(f["indices"]):
+        d.add('<div class="info">For this mechanism the models give identical indices (indices.csv): it is an open '
+              "serial chain with no closure, so chain-sum and closed-loop coincide.</div>")
+    tol = ctx.tolerances.to_frame()
+    src = pd.DataFrame([(s.name, s.description, s.closed_loop or "same as chain-sum") for s in mech.sources],
+                       columns=["source", "chain-sum: the source is", "closed-loop: physically perturbs"])
+    d.table(tol.merge(src, on="source", how="left"), f"study file {spec.path} [tolerances]; mechanism definition "
+            "(kinsens list)", "Every error source: its tolerance half-width t (mm or deg), distribution, standard "
+            "deviation (same unit; k: t = kσ for normal tolerances), and what it perturbs in each model.")
+    claimed = _claimed(ctx)
+    how = ("the top sources of each unit group by ‖G‖ of the chain-sum model (\"auto\")" if spec.vital == "auto"
+           else "given in the study file")
+    d.p(f"Claimed vital set ({how}): <b>{_e(_list(claimed))}</b>; precision design reduces tolerances by a factor "
+        f"{spec.reduce_factor:g}." + (f" Accuracy requirement for the design review: {spec.spec_mm:g} mm on the error "
+                                       f"norm." if spec.spec_mm is not None else ""))
+
+    d.h(3, "Sample sizes, seed, versions")
+    cfg = getattr(ctx, "mc_config", None)
+    rows = [("seed", spec.seed), ("study file", spec.path), ("study file sha256", spec.sha256),
+            ("Monte-Carlo methods", ", ".join(spec.methods) or "none (deterministic study)")]
+    if spec.methods and cfg is not None:
+        rows += [("Saltelli base sample N", cfg.samples), ("bootstrap resamples", cfg.bootstrap),
+                 ("confidence level", cfg.conf_level), ("Morris trajectories / levels",
+                                                       f"{cfg.trajectories} / {cfg.morris_levels}"),
+                 ("second-order Sobol", cfg.second_order), ("convergence sub-samples", cfg.convergence)]
+        for m in spec.models:
+            for where in ("workspace", "points"):
+                res = ctx.results.get(("mc", m, where))
+                if res is not None:
+                    rows.append((f"machines per pose, {m} ({where})",
+                                 ", ".join(f"{k}: {v}" for k, v in res.n_rows.items() if not k.startswith("_"))))
+        mcd = [ctx.results[("design", m, "monte-carlo")] for m in spec.models
+               if ("design", m, "monte-carlo") in ctx.results]
+        if mcd:
+            rows.append(("Monte-Carlo precision design: machines per scenario", mcd[0].n_samples))
+        reduced = []
+        if cfg.samples < spec.samples:
+            reduced.append(f"N = {cfg.samples} instead of {spec.samples}")
+        if cfg.bootstrap < spec.bootstrap:
+            reduced.append(f"{cfg.bootstrap} bootstrap resamples instead of {spec.bootstrap}")
+        if mcd and mcd[0].n_samples < spec.mc_samples:
+            reduced.append(f"{mcd[0].n_samples} precision-design machines instead of {spec.mc_samples}")
+        if reduced or getattr(ctx, "quick", False):
+            how = "<code>--quick</code>" if getattr(ctx, "quick", False) else "<code>--samples</code>"
+            d.add(f'<div class="info">Reduced run ({how}): {_e("; ".join(reduced) or "sample sizes capped")}. '
+                  "Intervals are wider than in the full study.</div>")
+    wall = getattr(ctx, "wall_time_s", None)
+    if wall is not None:
+        rows.append(("wall time (computation)", f"{wall:.1f} s"))
+    versions, vsrc = None, "manifest.json (versions)"
+    if manifest is not None:
+        versions = manifest.get("versions")
+    else:
+        try:
+            from .runner import _versions
+
+            versions, vsrc = _versions(), "the running interpreter (manifest.json not yet written)"
+        except Exception:  # pragma: no cover - defensive
+            versions = None
+    rows += [(f"version: {k}", v) for k, v in (versions or {}).items()]
+    d.table(_text_values(rows), f"study file {spec.path} [analysis]; wall time: manifest.json"
+            + (f"; versions: {vsrc}" if versions else ""))
+
+
+def _sec_indices(d: _Doc, ctx) -> None:
+    f = ctx.frames
+    d.h(2, SECTIONS[1], "s2")
+    d.p("SI<sub>k</sub>(δP<sub>j</sub>) = Se<sub>j</sub> · J[k, j], with Se<sub>j</sub> the column norm over the norm "
+        "of the sum of the columns of the source's unit group; G and VG are the workspace mean and variance of SI "
+        "(paper eq. 23–24). SI is dimensionless for linear sources and in mm/rad for angular sources, so G is "
+        "compared within each unit group only.")
+    ind = f["indices"]
+    for model in dict.fromkeys(ind["model"]):
+        sub = ind[(ind["model"] == model) & (ind["direction"] == "norm")]
+        parts = []
+        for g, gs in sub.groupby("group", sort=False):
+            a = gs["G"].abs()
+            top = gs[a >= a.max() * (1 - 1e-9)]
+            parts.append(f"{g}: {_e(_list(top['source']))} (‖G‖ = {_num(float(a.max()))})")
+        d.p(f"<b>{_e(model)}</b> — largest ‖G‖ per unit group: {'; '.join(parts)} (indices.csv, direction norm).")
+    for model, srcs in _zero_columns(ind).items():
+        d.p(f"<b>{_e(model)}</b>: {_e(_list(srcs))} have identically zero columns (G = VG = 0 in every direction, "
+            "indices.csv).")
+    d.figure("fig_G")
+    d.figure("fig_VG")
+    for model in ctx.spec.models:
+        d.figure(f"fig_SI_map_{model}", FIGURE_TEXT["fig_SI_map"].format(model=model))
+    if ctx.workspace.grid_shape is None:
+        d.p("The workspace is not a rectangular task-space grid, so no SI maps are drawn.")
+    order = list(dict.fromkeys(ind["source"]))
+    for val in ("G", "VG"):
+        piv = ind.pivot_table(index=["source", "group"], columns=["model", "direction"], values=val, aggfunc="first",
+                              sort=False)
+        piv = piv.reindex(index=[(s, dict(zip(ind["source"], ind["group"]))[s]) for s in order])
+        piv.columns = [f"{m} {dd}" for m, dd in piv.columns]
+        d.table(piv.reset_index(), "indices.csv (pivoted)",
+                f"{val} per source, model and direction ({'signed; ' if val == 'G' else ''}mm/mm or mm/rad"
+                f"{'' if val == 'G' else ', squared'}).")
+
+
+def _sec_mc(d: _Doc, ctx) -> None:
+    f, mech, spec = ctx.frames, ctx.mechanism, ctx.spec
+    d.h(2, SECTIONS[2], "s3")
+    if "gsa" not in f:
+        d.p("This study ran no Monte-Carlo methods (<code>[analysis] methods</code> is empty): the indices above are "
+            "the deterministic ones only, and neither the linearity nor the intervals of the ranking are checked. "
+            "Add <code>methods = [\"sobol\", \"morris\"]</code> to validate them.")
+        return
+    joint = _joint(mech)
+    d.p(f"Every sampled machine is evaluated through the exact kinematics of each model at every workspace pose; "
+        f"the same machines are used for every model. Indices of the joint output <code>{_e(joint)}</code> are the "
+        f"multivariate (Gamboa) indices over the error components and the poses.")
+    d.figure("fig_sobol")
+    d.h(3, "Linearity check")
+    err = f.get("errors")
+    for model in spec.models:
+        lin = _gsa_joint(ctx, model, "linear", "S1")
+        if lin is None or not len(lin):
+            continue
+        tab = pd.DataFrame({"source": lin["source"].to_numpy(), "linear S1": lin["value"].to_numpy()})
+        for idx in ("S1", "ST"):
+            s = _gsa_joint(ctx, model, "sobol", idx)
+            if s is not None and len(s):
+                s = s.set_index("source").reindex(tab["source"])
+                tab[f"Sobol {idx}"] = s["value"].to_numpy()
+                tab[f"Sobol {idx} ±"] = s["conf"].to_numpy()
+        if "Sobol S1" in tab:
+            tab["Sobol S1 − linear"] = tab["Sobol S1"] - tab["linear S1"]
+            dmax = float(np.nanmax(np.abs(tab["Sobol S1 − linear"])))
+            inside = int((np.abs(tab["Sobol S1 − linear"]) <= tab["Sobol S1 ±"] + 1e-12).sum())
+            txt = (f"largest |Sobol S1 − linear| = {dmax:.3f}; {inside} of {len(tab)} sources lie within the "
+                   f"bootstrap half-width (gsa.csv)")
+        else:
+            txt = "no Sobol indices in this study (gsa.csv)"
+        if err is not None and len(err[err["model"] == model]):
+            e = err[err["model"] == model]
+            txt += (f"; the exact error departs from the linear prediction J δP by at most "
+                    f"{100 * float(np.nanmax(e['linearisation_rel'])):.3g} % of its RMS and "
+                    f"{_num(float(np.nanmax(e['linearisation_max_mm'])), 3)} mm at worst (errors.csv "
+                    f"linearisation_rel, linearisation_max_mm)")
+        d.p(f"<b>{_e(model)}</b>: {_e(txt)}. For a linear map the linear contribution equals Sobol S1 = ST.")
+        d.table(tab, "gsa.csv", f"{model}: linearised variance contribution vs Sobol indices of the exact error, "
+                                f"output {joint}, Gamboa aggregation over the workspace.", digits=3)
+    if err is not None:
+        rows = []
+        for model, e in err.groupby("model", sort=False):
+            rows.append({"model": model, "poses": len(e), "machines per pose": int(e["n_samples"].max()),
+                         "failed machines (sum over poses)": int(e["n_failed"].sum()),
+                         "poses with failures": int((e["n_failed"] > 0).sum()),
+                         "mean error [mm] (mean over poses)": float(e["mean_mm"].mean()),
+                         "P95 [mm] (max over poses)": float(e["p95_mm"].max()),
+                         "linearisation_rel (max)": float(np.nanmax(e["linearisation_rel"]))})
+        tab = pd.DataFrame(rows)
+        nf = int(tab["failed machines (sum over poses)"].sum())
+        d.p(("No sampled machine failed to assemble" if nf == 0 else
+             f"{nf} machine evaluations failed to assemble (their poses get undefined indices and are left out of "
+             f"the aggregates)") + " (errors.csv n_failed).")
+        d.table(tab, "errors.csv (aggregated per model)", "Error statistics of the sampled machines.")
+    d.figure("fig_error_histograms")
+    d.figure("fig_dominant_source")
+
+
+def _sec_ranking(d: _Doc, ctx) -> None:
+    f = ctx.frames
+    d.h(2, SECTIONS[3], "s4")
+    r = f.get("ranking")
+    if r is None or not len(r):
+        d.p("No ranking was computed.")
+        return
+    n_res = int(r["resolved"].astype(bool).sum())
+    d.p(f"Every method ranks the sources of each model (1 = most important); {n_res} of {len(r)} ranked entries "
+        f"are statistically resolved and {int(r['tied'].astype(bool).sum())} are tied (ranking.csv resolved, tied)."
+        + (" Sources with equal deterministic scores (such as the mirrored chains of a symmetric machine) are ties, "
+           "and the Monte-Carlo intervals of nearly equal sources overlap: such ranks are marked unresolved rather "
+           "than ordered by noise." if n_res < len(r) / 2 else ""))
+    d.figure("fig_rank_chart")
+    d.figure("fig_agreement")
+    a = f.get("agreement")
+    if a is not None and len(a):
+        models = list(ctx.spec.models)
+        ref = ("chain-sum" if "chain-sum" in models else models[0], "G_norm")
+        sel = a[((a["model_a"] == ref[0]) & (a["method_a"] == ref[1])) | ((a["model_b"] == ref[0])
+                                                                            & (a["method_b"] == ref[1]))]
+        if len(sel):
+            d.table(sel.reset_index(drop=True), "agreement.csv",
+                    f"Agreement of the paper's index ({ref[0]} · {ref[1]}) with every other ranking; k = size of "
+                    f"the claimed vital set.", digits=3)
+        cross = a[(a["model_a"] != a["model_b"]) & (a["method_a"] == a["method_b"])]
+        if len(cross):
+            d.table(cross.reset_index(drop=True), "agreement.csv", "The same method on different models.", digits=3)
+        d.table(a, "agreement.csv", "Every pair.", digits=3, details=f"All {len(a)} pairs of agreement.csv")
+    piv = r.pivot_table(index="source", columns=["model", "method"], values="score", aggfunc="first", sort=False)
+    piv = piv.reindex(index=list(dict.fromkeys(ctx.mechanism.source_names)))
+    piv.columns = [f"{m} · {meth}" for m, meth in piv.columns]
+    d.table(piv.reset_index(), "ranking.csv (score, pivoted)", "The score every method gives every source.",
+            digits=3, details="Scores of every method (click to show)")
+
+
+def _sec_verdict(d: _Doc, ctx) -> None:
+    f, spec = ctx.frames, ctx.spec
+    d.h(2, SECTIONS[4], "s5")
+    claimed = _claimed(ctx)
+    v = f.get("verdict")
+    if v is None or not len(v):
+        d.p("No verdict was computed.")
+        return
+    d.p(f"Claimed vital set: <b>{_e(_list(claimed))}</b>. Each method's vital set is its top k<sub>g</sub> sources "
+        "of every unit group g, with k<sub>g</sub> the number of claimed sources in g (ties at the boundary join "
+        "the set). <i>Confirmed</i> = claimed and in the method's set; <i>refuted</i> = claimed but not in it; "
+        "<i>adds</i> = in the method's set but not claimed.")
+    items = []
+    for model in spec.models:
+        vr = _verdict_rows(ctx, model)
+        if not vr:
+            continue
+        rows = dict(vr)
+        k = int(vr[0][1].k)
+        head = [f"the paper's own index {m} confirms {int(rows[m].n_confirmed)}" for m in PAPER_METHODS if m in rows]
+        if MC_METHOD in rows:
+            head.append(f"Sobol ST of the exact error confirms {int(rows[MC_METHOD].n_confirmed)}")
+        sub = "".join(f"<li>{_e(m)}: {_e(_verdict_sentence(row))}.</li>" for m, row in vr)
+        items.append(f"<li><b>{_e(model)}</b>: of the {k} claimed vital sources, {_e(', '.join(head))} "
+                     f"(verdict.csv).<ul>{sub}</ul></li>")
+    zc = _zero_columns(f["indices"])
+    for model, srcs in zc.items():
+        hit = [s for s in srcs if s in claimed]
+        why = {s.name: s.closed_loop for s in ctx.mechanism.sources}
+        reason = "; ".join(dict.fromkeys(why[s] for s in srcs if why.get(s)))
+        txt = (f"In the {model} model, {_list(srcs)} have identically zero columns (G = VG = 0 in every direction, "
+               f"indices.csv)" + (f": {reason}" if reason else ""))
+        if hit:
+            txt += (f". {_list(hit)} belong to the claimed vital set: here the {model} model disagrees with the "
+                    f"paper — tightening them cannot change the accuracy of this machine.")
+        st = _gsa_joint(ctx, model, "sobol", "ST")
+        if st is not None and len(st):
+            vals = st.set_index("source")["value"].reindex(srcs)
+            txt += f" Their Sobol ST is {_list(_num(float(x), 3) for x in vals)} (gsa.csv)."
+        items.append(f"<li>{_e(txt)}</li>")
+    if "precision_design" in f:
+        items += [f"<li>{_md(s)} (precision_design.csv)</li>" for s in design_statements(f["precision_design"])]
+    d.add(f"<ul>{''.join(items)}</ul>")
+    d.table(v, "verdict.csv", "Verdict of every (model, method) on the claimed vital set; n_vital = size of the "
+                              "method's own vital set.")
+
+
+def _sec_design(d: _Doc, ctx) -> None:
+    f = ctx.frames
+    d.h(2, SECTIONS[5], "s6")
+    design = f["precision_design"]
+    d.p(f"Tolerances of the claimed vital set ({_e(_list(_claimed(ctx)))}), or of all the other sources, divided by "
+        f"{ctx.spec.reduce_factor:g}; error averaged over the representative points. Deterministic: ‖J δP‖ with "
+        "every source at +t (the paper's computation). Monte-Carlo: mean exact error of sampled machines.")
+    d.add("<ul>" + "".join(f"<li>{_md(s)} (precision_design.csv)</li>" for s in design_statements(design)) + "</ul>")
+    if ctx.mechanism.name == "par2" and "chain-sum" in ctx.spec.models:
+        same, diffs = _paper_setting(ctx)
+        rows = []
+        for key, label in (("baseline_mm", "baseline mean error [mm]"),
+                           ("vital_reduced_pct", "vital reduced: improvement [%]"),
+                           ("nonvital_reduced_pct", "non-vital reduced: improvement [%]")):
+            row = {"quantity": label, "paper Fig. 14 (chain-sum)": PAPER_FIG14[key]}
+            for model in ctx.spec.models:
+                r = _design_row(design, model, "deterministic")
+                if r:
+                    row[f"this study: {model}, deterministic"] = r[key]
+            rows.append(row)
+        d.table(pd.DataFrame(rows), "precision_design.csv; paper values from its Fig. 14",
+                "The paper's published verification against this study." + (
+                    "" if same else f" This study is not the paper's setting ({'; '.join(diffs)}), so the paper's "
+                                    "numbers are not expected."))
+    d.figure("fig_precision_design")
+    d.figure("fig_points_deterministic")
+    d.figure("fig_points_monte-carlo")
+    d.table(design, "precision_design.csv")
+    pts = f.get("points")
+    if pts is not None and len(pts):
+        piv = pts.pivot_table(index="point", columns=["model", "evaluation", "scenario"], values="error_mm",
+                              aggfunc="first", sort=False)
+        piv.columns = [f"{m} · {e} · {s}" for m, e, s in piv.columns]
+        d.table(piv.reset_index(), "points.csv (error_mm, pivoted)", "Error at every representative point [mm].",
+                digits=4, details="Error at every representative point (click to show)")
+
+
+def _sec_review(d: _Doc, ctx) -> None:
+    f, spec = ctx.frames, ctx.spec
+    d.h(2, SECTIONS[6], "s7")
+    rev, con = f.get("design_review"), f.get("contributors")
+    if rev is None or not len(rev):
+        if spec.spec_mm is None:
+            d.p("No accuracy requirement: set <code>[design] spec_mm</code> for a statistical design review.")
+        else:
+            d.p(f"The requirement {spec.spec_mm:g} mm needs the workspace Monte-Carlo run (<code>[analysis] methods"
+                "</code> with \"sobol\" or \"morris\"); this study has none.")
+        return
+    d.p(f"Requirement: error norm ≤ {spec.spec_mm:g} mm. For every pose, the probability that a sampled machine meets "
+        "it (p_meet) and the P95 of its error; the worst pose has the lowest p_meet (ties: largest P95).")
+    rows, items = [], []
+    for model, sub in rev.groupby("model", sort=False):
+        w = sub[sub["worst"].astype(bool)].iloc[0]
+        frac = float(con[con["model"] == model]["p_meet_all_poses"].iloc[0]) if con is not None else np.nan
+        rows.append({"model": model, "spec_mm": float(w["spec_mm"]), "worst pose": w["pose"],
+                     "p_meet at worst pose": float(w["p_meet"]), "P95 at worst pose [mm]": float(w["p95_mm"]),
+                     "P95 range over poses [mm]": f"{_num(sub['p95_mm'].min())} – {_num(sub['p95_mm'].max())}",
+                     "mean p_meet": float(sub["p_meet"].mean()),
+                     "machines meeting spec at every pose": frac})
+        txt = (f"{model}: {100 * frac:.1f} % of the sampled machines meet the requirement at every pose "
+               f"(contributors.csv p_meet_all_poses); worst pose {w['pose']} with p_meet = {float(w['p_meet']):.3f} "
+               f"and P95 = {float(w['p95_mm']):.3f} mm (design_review.csv)")
+        if con is not None:
+            cs = con[con["model"] == model]
+            key = "sobol_ST_norm" if "sobol_ST_norm" in cs else "linear"
+            top = cs.sort_values(key, ascending=False, kind="stable").head(3)
+            if key == "sobol_ST_norm":
+                drv = ", ".join(f"{r.source} (ST {_pm(r.sobol_ST_norm, r.sobol_ST_norm_conf, 2)})"
+                                for r in top.itertuples())
+            else:
+                drv = ", ".join(f"{r.source} (linear {r.linear:.2f})" for r in top.itertuples())
+            txt += f"; the failures there are driven by {drv} (contributors.csv)"
+        items.append(f"<li>{_e(txt)}.</li>")
+    d.add(f"<ul>{''.join(items)}</ul>")
+    d.table(pd.DataFrame(rows), "design_review.csv, contributors.csv", "Design review per model.", digits=3)
+    d.figure("fig_p95_map")
+    if ctx.workspace.grid_shape is None:
+        d.p("The workspace is not a rectangular grid, so no P95 map is drawn; the per-pose values are in "
+            "design_review.csv.")
+    d.figure("fig_tornado")
+    if con is not None:
+        d.table(con, "contributors.csv", "Every source at the worst pose of each model.", digits=3,
+                details="Contributors at the worst pose (click to show)")
+    d.table(rev, "design_review.csv", "Every pose.", digits=4, details=f"All {len(rev)} rows of design_review.csv")
+
+
+def _sec_convergence(d: _Doc, ctx) -> None:
+    f = ctx.frames
+    d.h(2, SECTIONS[7], "s8")
+    conv = f.get("convergence")
+    if conv is None or not len(conv):
+        d.p("No convergence study (it needs the Sobol method and <code>[analysis] convergence = true</code>).")
+        return
+    from .plotting import _convergence_output, convergence_stability
+
+    out = _convergence_output(conv)
+    k = len(_claimed(ctx)) or None
+    k = min(k, conv["source"].nunique()) if k else None
+    stab = convergence_stability(conv, out, "ST", k)
+    d.p(f"Workspace-aggregated Sobol indices recomputed on the first N/16 … N/2 rows of the same Saltelli design "
+        f"(output <code>{_e(out)}</code>"
+        + (", the joint components output is not in convergence.csv" if out == "norm" else "") + ").")
+    items = []
+    for r in stab.itertuples():
+        final = r.N_order_stable == r.N_max
+        items.append(f"<li><b>{_e(r.model)}</b>: the top-{r.k} set ({_e(r.topk)}) is unchanged from N = "
+                     f"{r.N_topk_stable} on, the top source ({_e(r.top1)}) from N = {r.N_top1_stable}; the full order "
+                     + (f"still changes at the last step (N = {r.N_max}) — the small indices are not resolved"
+                        if final else f"from N = {r.N_order_stable}") + " (convergence.csv).</li>")
+    d.add(f"<ul>{''.join(items)}</ul>")
+    d.figure("fig_convergence")
+    d.table(stab, "convergence.csv (derived)", f"Smallest N from which the ranking by Sobol ST ({out}) no longer "
+                                               "changes up to the largest N.")
+
+
+def _files(folder: Path, manifest: dict | None) -> list[str]:
+    names = set(manifest.get("files", [])) if manifest else set()
+    names |= {p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")}
+    names |= {"report.html", "summary.md"}
+    return sorted(names)
+
+
+def _render_html(ctx, folder: Path, manifest: dict | None) -> tuple[str, _Doc]:
+    spec, mech = ctx.spec, ctx.mechanism
+    d = _Doc(folder, dict(ctx.figures))
+    d.add(f"<h1>kinsens report: {_e(spec.name)}</h1>")
+    d.p(f"{_e(mech.describe())} · models {_e(', '.join(spec.models))} · study file <code>{_e(spec.path)}</code> · "
+        f"seed {spec.seed}", "sub")
+    if mech.geometry_inferred:
+        d.add(f'<div class="note">⚠ {_e(GEOMETRY_NOTE)}</div>')
+    heads = _headlines(ctx)
+    if heads:
+        d.add('<div class="glance"><h3>At a glance</h3><ul>' + "".join(f"<li>{_e(h)}</li>" for h in heads)
+              + "</ul></div>")
+    d.add("<nav><b>Contents</b><ol>" + "".join(f'<li><a href="#s{i + 1}">{_e(s.split(". ", 1)[1])}</a></li>'
+                                             for i, s in enumerate(SECTIONS)) + "</ol></nav>")
+    _sec_study(d, ctx, manifest)
+    _sec_indices(d, ctx)
+    _sec_mc(d, ctx)
+    _sec_ranking(d, ctx)
+    _sec_verdict(d, ctx)
+    _sec_design(d, ctx)
+    _sec_review(d, ctx)
+    _sec_convergence(d, ctx)
+    files = _files(folder, manifest)
+    d.add("<footer><b>Files in this folder</b> (every table above is one of these CSVs): "
+          + ", ".join(f'<a href="{_e(n)}">{_e(n)}</a>' for n in files)
+          + f"<br>Generated by kinsens from <code>{_e(spec.path)}</code> (sha256 {_e(spec.sha256[:16])}…).</footer>")
+    page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+            f"<title>kinsens report: {_e(spec.name)}</title><style>{CSS}</style></head>"
+            f"<body><main>\n{d.html()}\n</main></body></html>\n")
+    return page, d
+
+
+# --------------------------------------------------------------------------- #
+# summary.md
+# --------------------------------------------------------------------------- #
+def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) -> str:
+    """The plain-text (markdown) summary: verdict and headline numbers."""
+    spec, mech, f = ctx.spec, ctx.mechanism, ctx.frames
+    L = [f"# kinsens study: {spec.name}", ""]
+    wall = getattr(ctx, "wall_time_s", None)
+    L.append(f"Study file {spec.path} (sha256 {spec.sha256[:12]}…), seed {spec.seed}"
+             + (f", wall time {wall:.1f} s." if wall is not None else "."))
+    L.append(f"Mechanism {mech.describe()}; models {', '.join(spec.models)}; methods "
+             f"{', '.join(spec.methods) or 'none (deterministic only)'}.")
+    if mech.geometry_inferred:
+        L.append(f"**Geometry inferred.** {GEOMETRY_NOTE}")
+    cfg = getattr(ctx, "mc_config", None)
+    if spec.methods and cfg is not None:
+        L.append(f"Monte-Carlo: N = {cfg.samples}" + (f" (reduced from {spec.samples})" if cfg.samples < spec.samples
+                                                       else "") + f", {cfg.bootstrap} bootstrap resamples.")
+    claimed = _claimed(ctx)
+    L += ["", f"## Precision design (claimed vital set {_list(claimed)}, factor {spec.reduce_factor:g}; "
+              "precision_design.csv)", "",
+          "| model | evaluation | baseline [mm] | vital reduced | others reduced |", "|---|---|---|---|---|"]
+    design = f["precision_design"]
+    for (model, ev), _ in design.groupby(["model", "evaluation"], sort=False):
+        r = _design_row(design, model, ev)
+        L.append(f"| {model} | {ev} | {r['baseline_mm']:.3f} | {_better(r['vital_reduced_pct'])} | "
+                 f"{_better(r['nonvital_reduced_pct'])} |")
+    if mech.name == "par2" and "chain-sum" in spec.models:
+        r = _design_row(design, "chain-sum", "deterministic")
+        same, diffs = _paper_setting(ctx)
+        L.append("")
+        L.append(f"Paper Fig. 14 (chain-sum, deterministic): {PAPER_FIG14['baseline_mm']} mm, "
+                 f"{PAPER_FIG14['vital_reduced_pct']} % / {PAPER_FIG14['nonvital_reduced_pct']} % lower; this study: "
+                 f"{r['baseline_mm']:.3f} mm, {r['vital_reduced_pct']:.1f} % / {r['nonvital_reduced_pct']:.1f} %"
+                 + ("." if same else f" (not the paper's setting: {'; '.join(diffs)})."))
+    if "gsa" in f:
+        L += ["", f"## Top sources by Sobol ST (joint output {_joint(mech)}; gsa.csv)", ""]
+        for model in spec.models:
+            top = _top_sobol(ctx, model, max(3, min(len(claimed), 4)))
+            if top:
+                L.append(f"- {model}: " + ", ".join(f"{s} {_pm(v, c)}" for s, v, c in top))
+    L += ["", f"## Verdict on the claimed vital set ({_list(claimed)}; verdict.csv)", ""]
+    for model in spec.models:
+        for m, row in _verdict_rows(ctx, model):
+            L.append(f"- {model} · {m}: {_verdict_sentence(row)}")
+    for model, srcs in (_zero_columns(f["indices"]).items() if "indices" in f else []):
+        hit = [s for s in srcs if s in claimed]
+        L.append(f"- {model}: {_list(srcs)} have identically zero columns (indices.csv)"
+                 + (f" — the claimed vital {_list(hit)} cannot move the end-effector in this model." if hit else "."))
+    c = f.get("contributors")
+    if c is not None and len(c):
+        rev = f["design_review"]
+        L += ["", f"## Design review (spec {spec.spec_mm:g} mm; design_review.csv, contributors.csv)", ""]
+        for model, sub in c.groupby("model", sort=False):
+            w = rev[(rev["model"] == model) & rev["worst"].astype(bool)].iloc[0]
+            L.append(f"- {model}: {100 * float(sub['p_meet_all_poses'].iloc[0]):.1f} % of machines meet the spec at "
+                     f"every pose; worst pose {w['pose']} (p_meet {float(w['p_meet']):.3f}, P95 "
+                     f"{float(w['p95_mm']):.3f} mm).")
+    files = _files(folder, manifest) if folder is not None else []
+    if files:
+        L += ["", "## Files", "", ", ".join(files)]
+    return "\n".join(L) + "\n"
+
+
+def write_report(ctx, folder: Path) -> str:
+    """Write ``report.html`` and ``summary.md`` into ``folder``; return the summary (markdown).
+
+    Parameters
+    ----------
+    ctx : StudyContext
+        A finished study: ``ctx.frames`` and ``ctx.figures`` as written into
+        ``folder`` (``<key>.csv`` and the figure files).
+    folder : Path
+        The study folder. ``manifest.json`` is read for the versions when
+        present.
+    """
+    folder = Path(folder)
+    man_path = folder / "manifest.json"
+    manifest = json.loads(man_path.read_text()) if man_path.is_file() else None
+    page, _ = _render_html(ctx, folder, manifest)
+    (folder / "report.html").write_text(page, encoding="utf-8")
+    text = summary_text(ctx, folder, manifest)
+    (folder / "summary.md").write_text(text, encoding="utf-8")
+    return text

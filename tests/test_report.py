@@ -1,0 +1,243 @@
+"""report.html / summary.md (issue 4) and the ranking, design-review and convergence figures."""
+
+import base64
+import io
+import re
+import shutil
+import subprocess
+
+import matplotlib.image as mpimg
+import numpy as np
+import pandas as pd
+import pytest
+
+from kinsens import plotting
+from kinsens.report import GEOMETRY_NOTE, SECTIONS, _html_table, write_report
+from kinsens.runner import run_study
+from kinsens.study import load_study
+
+from .test_cli import MC_STUDY
+from .test_study import EXAMPLE
+
+DET_STUDY = EXAMPLE.replace("grid = [15, 7]", "grid = [4, 3]")
+ARM_STUDY = """
+[study]
+name = "arm"
+seed = 7
+
+[mechanism]
+type = "serial-dh"
+preset = "puma560"
+
+[workspace]
+samples = 6
+
+[points]
+samples = 4
+
+[tolerances]
+linear = 0.05
+angular = 0.02
+
+[analysis]
+models = ["chain-sum", "closed-loop"]
+methods = ["sobol"]
+samples = 64
+bootstrap = 10
+
+[design]
+vital = "auto"
+reduce_factor = 10
+spec_mm = 0.5
+mc_samples = 64
+"""
+
+IMG = re.compile(r"<img\b[^>]*>")
+SRC = re.compile(r'src="([^"]*)"')
+
+
+def _study(tmp_path_factory, name, text, figures=True):
+    d = tmp_path_factory.mktemp(name)
+    p = d / f"{name}.toml"
+    p.write_text(text)
+    ctx = run_study(load_study(p), out=d / "out", quick=True, n_jobs=1, figures=figures)
+    summary = write_report(ctx, ctx.out)
+    return ctx, summary
+
+
+@pytest.fixture(scope="module")
+def mc(tmp_path_factory):
+    return _study(tmp_path_factory, "mc", MC_STUDY)
+
+
+@pytest.fixture(scope="module")
+def det(tmp_path_factory):
+    return _study(tmp_path_factory, "det", DET_STUDY)
+
+
+@pytest.fixture(scope="module")
+def arm(tmp_path_factory):
+    # tables only (the figures are the slow part); the report must cope with missing figures too
+    return _study(tmp_path_factory, "arm", ARM_STUDY, figures=False)
+
+
+def _html(ctx):
+    return (ctx.out / "report.html").read_text(encoding="utf-8")
+
+
+def _images(page):
+    """(alt, decoded RGBA array) of every embedded image."""
+    out = []
+    for tag in IMG.findall(page):
+        src = SRC.search(tag).group(1)
+        assert src.startswith("data:image/png;base64,"), tag[:80]
+        alt = re.search(r'alt="([^"]*)"', tag).group(1)
+        out.append((alt, mpimg.imread(io.BytesIO(base64.b64decode(src.split(",", 1)[1])), format="png")))
+    return out
+
+
+def _check_self_contained(page):
+    assert page.startswith("<!DOCTYPE html>")
+    for bad in ('src="http', "src='http", 'href="http', "href='http", "<link", "<script", "url(http", "@import"):
+        assert bad not in page, bad
+
+
+def test_mc_report_sections_figures_and_sources(mc):
+    ctx, _ = mc
+    page = _html(ctx)
+    _check_self_contained(page)
+    for heading in SECTIONS:
+        assert f">{heading}</h2>" in page, heading
+    assert GEOMETRY_NOTE in page
+    # every figure of the study is embedded, as a PNG data URI
+    imgs = _images(page)
+    assert {alt for alt, _ in imgs} == set(ctx.figures)
+    for key in ("fig_rank_chart", "fig_agreement", "fig_tornado", "fig_p95_map", "fig_convergence"):
+        assert key in ctx.figures and (ctx.out / ctx.figures[key]).is_file(), key
+    # every CSV named in a caption exists in the folder and is one of the study's frames
+    cited = set()
+    for cap in re.findall(r"<figcaption>(.*?)</figcaption>", page, flags=re.S):
+        if "Source:" in cap:
+            cited |= set(re.findall(r"[\w.-]+\.csv", cap.split("Source:", 1)[1]))
+    assert {"indices.csv", "gsa.csv", "errors.csv", "ranking.csv", "agreement.csv", "verdict.csv",
+            "precision_design.csv", "points.csv", "design_review.csv", "contributors.csv",
+            "convergence.csv"} <= cited
+    for name in cited:
+        assert (ctx.out / name).is_file(), name
+        assert name[:-4] in ctx.frames, name
+    # the closed-loop disagreement is stated plainly
+    assert "phi21, phi22 have identically zero columns" in page
+    assert "Saltelli base sample N" in page
+
+
+def test_embedded_images_decode(mc):
+    ctx, _ = mc
+    for alt, img in _images(_html(ctx)):
+        assert img.shape[0] > 150 and img.shape[1] > 300, alt
+        assert float(np.std(img[..., :3])) > 0.02, alt  # not blank
+
+
+def test_summary_verdict_and_numbers_trace_to_csvs(mc):
+    ctx, summary = mc
+    assert (ctx.out / "summary.md").read_text(encoding="utf-8") == summary
+    lines = summary.splitlines()
+    assert 20 <= len(lines) <= 60
+    assert "## Verdict" in summary and "G_norm: confirms" in summary and "sobol_ST: confirms" in summary
+    assert GEOMETRY_NOTE in summary
+    design = pd.read_csv(ctx.out / "precision_design.csv")
+    base = design[(design["model"] == "chain-sum") & (design["evaluation"] == "deterministic")
+                  & (design["scenario"] == "baseline")]["mean_error_mm"].iloc[0]
+    assert f"| chain-sum | deterministic | {base:.3f} |" in summary
+    verdict = pd.read_csv(ctx.out / "verdict.csv").set_index(["model", "method"])
+    row = verdict.loc[("closed-loop", "G_norm")]
+    assert f"closed-loop · G_norm: confirms {row['n_confirmed']} of {row['k']}" in summary
+    contrib = pd.read_csv(ctx.out / "contributors.csv")
+    frac = contrib[contrib["model"] == "chain-sum"]["p_meet_all_poses"].iloc[0]
+    assert f"{100 * frac:.1f} % of machines meet the spec" in summary
+    assert "report.html" in summary and "ranking.csv" in summary
+
+
+def test_deterministic_only_study_has_a_report(det):
+    ctx, summary = det
+    assert "gsa" not in ctx.frames
+    page = _html(ctx)
+    _check_self_contained(page)
+    for heading in SECTIONS:
+        assert f">{heading}</h2>" in page, heading
+    assert "ran no Monte-Carlo methods" in page and "No accuracy requirement" in page
+    assert "No convergence study" in page
+    assert {alt for alt, _ in _images(page)} == set(ctx.figures)
+    assert "fig_rank_chart" in ctx.figures and "fig_convergence" not in ctx.figures
+    assert "## Verdict" in summary and "Sobol" not in summary
+
+
+def test_joint_space_arm_has_a_report(arm):
+    ctx, summary = arm
+    assert ctx.workspace.grid_shape is None
+    page = _html(ctx)
+    _check_self_contained(page)
+    for heading in SECTIONS:
+        assert f">{heading}</h2>" in page, heading
+    assert ctx.figures == {} and "<img" not in page
+    assert "no P95 map is drawn" in page
+    figs = plotting.report_figures(ctx)  # no rectangular grid: no P95 map, the rest is drawn
+    assert set(figs) == {"fig_rank_chart", "fig_agreement", "fig_tornado", "fig_convergence"}
+    for fig in figs.values():
+        plotting.plt.close(fig)
+    assert "models give identical indices" in page
+    assert GEOMETRY_NOTE not in page
+    assert "## Design review" in summary
+
+
+def test_tables_escape_text():
+    html = _html_table(pd.DataFrame({"a": ["<b>x</b> & y"], "b": [1.23456789], "c": [np.nan]}))
+    assert "&lt;b&gt;x&lt;/b&gt; &amp; y" in html and "<b>" not in html
+    assert '<td class="n">1.235</td>' in html and '<td class="n">–</td>' in html
+
+
+def test_convergence_stability_hand_made():
+    rows = []
+    for n, vals in ((16, (0.1, 0.5, 0.4)), (32, (0.5, 0.3, 0.2)), (64, (0.6, 0.3, 0.1))):
+        rows += [("m", n, "norm", s, "ST", v) for s, v in zip("abc", vals)]
+    conv = pd.DataFrame(rows, columns=["model", "N", "output", "source", "index", "value"])
+    st = plotting.convergence_stability(conv, k=2).iloc[0]
+    assert st["output"] == "norm" and st["top1"] == "a" and st["topk"] == "a, b"
+    assert (st["N_top1_stable"], st["N_topk_stable"], st["N_order_stable"], st["N_max"]) == (32, 32, 32, 64)
+    fig = plotting.convergence_plot(conv, k=2)
+    assert fig.axes[0].get_xscale() == "log"
+
+
+def test_tornado_without_sobol_and_p95_map_needs_grid(mc):
+    ctx, _ = mc
+    lin = ctx.frames["contributors"][["model", "pose", "source", "group", "linear", "p_meet_all_poses"]]
+    assert len(plotting.tornado(lin).axes) == len(ctx.spec.models)
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="rectangular workspace grid"):
+        plotting.p95_map(ctx.frames["design_review"], replace(ctx.workspace, grid_shape=None))
+
+
+def _browser():
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def test_report_renders_in_headless_chromium(mc, tmp_path):
+    browser = _browser()
+    if browser is None:
+        pytest.skip("no browser installed")
+    ctx, _ = mc
+    shot = tmp_path / "shot.png"
+    cmd = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+           "--disable-background-networking", "--disable-component-update", "--disable-sync",
+           f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1280,4000", f"--screenshot={shot}",
+           (ctx.out / "report.html").resolve().as_uri()]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert shot.is_file(), r.stderr[-2000:]
+    img = mpimg.imread(shot)
+    assert img.shape[0] >= 3000 and img.shape[1] >= 1200
+    rgb = img[..., :3]
+    assert float(rgb.std()) > 0.05  # not a blank page
+    # rendered content (text, tables, the coloured note and headings) reaches well down the page
+    rows = np.flatnonzero(np.abs(rgb - rgb[-1:, :, :]).sum(axis=(1, 2)) > 0)
+    assert rows.size and rows.max() > 3000
+    assert (rgb.std(axis=2) > 0.1).any(axis=1).sum() > 50  # coloured rows: the geometry note, headings, links
