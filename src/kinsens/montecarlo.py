@@ -38,8 +38,8 @@ __all__ = ["MCConfig", "MCResult", "sample_methods", "run_monte_carlo", "linear_
 
 #: methods evaluated at every workspace pose
 WORKSPACE_METHODS = ("sobol", "morris")
-#: given-data / spectral methods whose SALib analysis costs 0.1-2 s per output:
-#: evaluated at the representative points
+#: spectral / given-data methods, evaluated at the representative points
+#: (SALib's eFAST analysis costs ~0.1 s per output)
 POINT_METHODS = ("efast", "delta")
 
 # named children of the study seed (fixed order: adding one never shifts the others)
@@ -243,42 +243,41 @@ def _chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, 
 
 
 def _point_method(m, mech, model, q, X, active, pose_seeds, cfg):
-    from SALib.analyze import delta as delta_analyze
+    """eFAST (SALib, one output at a time) or delta (kinsens.delta, vectorised) at the poses ``q``."""
     from SALib.analyze import fast as fast_analyze
+
+    from .delta import delta_indices
 
     D = int(active.sum())
     e, ok = mech.error(model, q, X)
     Y = _outputs(e)
     n_out = Y.shape[1]
-    prob = {"num_vars": D, "names": [f"s{j}" for j in range(D)], "bounds": [[-1, 1]] * D}
     keys = ("S1", "ST") if m == "efast" else ("delta", "S1")
-    if D == 1 and m == "delta":  # pragma: no cover - SALib's delta needs >= 2 inputs
-        raise ValueError("The delta method needs at least two sources with a non-zero tolerance.")
     out = {f"{m}_{k}": np.full((len(q), n_out, D), np.nan) for k in keys}
     out.update({f"{m}_{k}_conf": np.full((len(q), n_out, D), np.nan) for k in keys})
     out[f"{m}_variance"] = np.full((len(q), n_out), np.nan)
     Xa = np.ascontiguousarray(X[:, active])
+    prob = {"num_vars": D, "names": [f"s{j}" for j in range(D)], "bounds": [[-1, 1]] * D}
     for p in range(len(q)):
         if not ok[p].all():
             continue
-        for k in range(n_out):
-            s = seed_int(pose_seeds[p])
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                if m == "efast":
-                    r = fast_analyze.analyze(prob, Y[p, k], M=4, num_resamples=cfg.bootstrap,
-                                             conf_level=cfg.conf_level, seed=s)
-                elif np.ptp(Y[p, k]) == 0.0:  # a constant output has no density to compare
-                    continue
-                else:
-                    r = delta_analyze.analyze(prob, Xa, Y[p, k], num_resamples=min(cfg.bootstrap, 20),
-                                              conf_level=cfg.conf_level, seed=s)
-                    r = {"delta": r["delta_raw"], "delta_conf": r["delta_raw_conf"], "S1": r["S1"],
-                         "S1_conf": r["S1_conf"]}
+        out[f"{m}_variance"][p] = Y[p].var(axis=-1)
+        if m == "delta":
+            # Borgonovo's delta, Plischke et al. (2013) estimator; one seed per pose
+            est = delta_indices(Xa, Y[p], num_resamples=cfg.bootstrap, conf_level=cfg.conf_level,
+                                seed=pose_seeds[p])
             for key in keys:
-                out[f"{m}_{key}"][p, k] = r[key]
-                out[f"{m}_{key}_conf"][p, k] = r[f"{key}_conf"]
-            out[f"{m}_variance"][p, k] = Y[p, k].var()
+                out[f"delta_{key}"][p] = getattr(est, key)
+                out[f"delta_{key}_conf"][p] = getattr(est, f"{key}_conf")
+            continue
+        for k in range(n_out):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # SALib warns that eFAST intervals are indicative only
+                r = fast_analyze.analyze(prob, Y[p, k], M=4, num_resamples=cfg.bootstrap,
+                                         conf_level=cfg.conf_level, seed=seed_int(pose_seeds[p]))
+            for key in keys:
+                out[f"efast_{key}"][p, k] = r[key]
+                out[f"efast_{key}_conf"][p, k] = r[f"{key}_conf"]
     return out
 
 
