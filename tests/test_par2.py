@@ -137,3 +137,38 @@ def test_bad_model_and_shapes(par2):
         par2.jacobian("serial", q)
     with pytest.raises(ValueError, match=r"'dp' parameter of par2 must have shape \(n_samples, 12\)"):
         par2.error("chain-sum", q, np.zeros((2, 3)))
+
+
+def _closed_loop_reference(m, q, dp):
+    """Whole-array circle intersection, written independently of the blocked kernel."""
+    c, s = np.cos, np.sin
+    (La1, Lb1, D1, d1), (La2, Lb2, D2, d2) = m._chain
+    La1, Lb1, D1, d1 = (v + dp[None, :, j] for v, j in ((La1, 0), (Lb1, 1), (D1, 2), (d1, 3)))
+    La2, Lb2, D2, d2 = (v + dp[None, :, j] for v, j in ((La2, 6), (Lb2, 7), (D2, 8), (d2, 9)))
+    p11, p12 = q[:, 0, None] + dp[None, :, 4], q[:, 2, None] + dp[None, :, 10]
+    k1x, k1z = D1 + La1 * c(p11) - d1, -La1 * s(p11)
+    k2x, k2z = -D2 - La2 * c(p12) + d2, -La2 * s(p12)
+    ex, ez = k2x - k1x, k2z - k1z
+    L2 = ex * ex + ez * ez
+    L = np.sqrt(L2)
+    a = (Lb1 * Lb1 - Lb2 * Lb2 + L2) / (2.0 * L)
+    h2 = Lb1 * Lb1 - a * a
+    ok = h2 >= 0
+    with np.errstate(invalid="ignore"):
+        h = np.where(ok, np.sqrt(np.where(ok, h2, 0.0)), np.nan) * m._nominal_side(q)[:, None]
+    return np.stack([k1x + (a * ex - h * ez) / L, k1z + (a * ez + h * ex) / L]), ok
+
+
+def test_blocked_closed_loop_kernel_bit_identical(par2):
+    rng = np.random.default_rng(5)
+    q = par2.inverse(generic_points(7))
+    dp = rng.uniform(-1, 1, (3000, 12)) * np.where(par2.groups == "linear", 0.1, 0.002)
+    dp[:40] *= 3000.0  # some of these machines cannot assemble
+    ref, ok_ref = _closed_loop_reference(par2, q, dp)
+    assert (~ok_ref).any()
+    for block in (1, 100, 2**14, 10**7):
+        pos, ok = par2._closed_loop_position(q, dp, block)
+        np.testing.assert_array_equal(ok, ok_ref)
+        np.testing.assert_allclose(pos, ref, rtol=1e-13, atol=1e-10)  # same maths
+        if block > 1:
+            assert np.array_equal(pos, par2._closed_loop_position(q, dp, 1)[0], equal_nan=True)  # same bits

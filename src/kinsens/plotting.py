@@ -125,29 +125,48 @@ def si_map(result, workspace, direction: str | None = None):
     return fig
 
 
-def study_figures(ctx) -> dict:
-    """Every figure of a study, keyed by file stem."""
-    figs = {}
+def figure_jobs(ctx) -> dict:
+    """Every figure of a study whose data exist: ``{file stem: builder}``.
+
+    The builders are zero-argument callables returning a Figure, so that a
+    caller can render any subset (e.g. in parallel worker processes).
+    """
+    jobs = {}
     f = ctx.frames
-    figs["fig_G"] = index_bars(f["indices"], "G")
-    figs["fig_VG"] = index_bars(f["indices"], "VG")
+    jobs["fig_G"] = lambda: index_bars(f["indices"], "G")
+    jobs["fig_VG"] = lambda: index_bars(f["indices"], "VG")
     for ev in dict.fromkeys(f["points"]["evaluation"]):
-        figs[f"fig_points_{ev}"] = points_profile(f["points"], ev)
-    figs["fig_precision_design"] = design_bars(f["precision_design"])
+        jobs[f"fig_points_{ev}"] = lambda ev=ev: points_profile(f["points"], ev)
+    jobs["fig_precision_design"] = lambda: design_bars(f["precision_design"])
     if ctx.workspace.grid_shape is not None:
         for model in ctx.spec.models:
-            figs[f"fig_SI_map_{model}"] = si_map(ctx.results[("indices", model)], ctx.workspace)
+            jobs[f"fig_SI_map_{model}"] = lambda model=model: si_map(ctx.results[("indices", model)], ctx.workspace)
     if "gsa" in f and (f["gsa"]["method"] == "sobol").any():
-        figs["fig_sobol"] = sobol_bars(f["gsa"])
+        jobs["fig_sobol"] = lambda: sobol_bars(f["gsa"])
         mc = [ctx.results[("mc", m, "workspace")] for m in ctx.spec.models if ("mc", m, "workspace") in ctx.results]
         if ctx.workspace.grid_shape is not None and mc and "sobol_ST" in mc[0].per_pose:
-            figs["fig_dominant_source"] = dominant_map(mc, ctx.workspace)
+            jobs["fig_dominant_source"] = lambda: dominant_map(mc, ctx.workspace)
     mcd = [ctx.results[("design", m, "monte-carlo")] for m in ctx.spec.models
            if ("design", m, "monte-carlo") in ctx.results]
     if mcd:
-        figs["fig_error_histograms"] = error_histograms(mcd)
-    figs.update(report_figures(ctx))
-    return figs
+        jobs["fig_error_histograms"] = lambda: error_histograms(mcd)
+    jobs.update(report_figure_jobs(ctx))
+    return jobs
+
+
+def study_figures(ctx) -> dict:
+    """Every figure of a study, keyed by file stem (built now)."""
+    return {name: build() for name, build in figure_jobs(ctx).items()}
+
+
+def render_figures(ctx, names, folder, dpi: int = 100) -> list:
+    """Build the figures ``names`` of ``ctx`` and save them as ``folder/<name>.png``."""
+    jobs = figure_jobs(ctx)
+    for name in names:
+        fig = jobs[name]()
+        fig.savefig(f"{folder}/{name}.png", dpi=dpi)
+        plt.close(fig)
+    return list(names)
 
 
 def sobol_bars(gsa, aggregation: str = "gamboa"):
@@ -505,20 +524,25 @@ def convergence_plot(convergence, output=None, index="ST", k=None, ax=None):
     return fig
 
 
-def report_figures(ctx) -> dict:
-    """The ranking, design-review and convergence figures of a study (those whose data exist)."""
-    figs = {}
+def report_figure_jobs(ctx) -> dict:
+    """Builders of the ranking, design-review and convergence figures (those whose data exist)."""
+    jobs = {}
     f = ctx.frames
     k = int(np.count_nonzero(ctx.vital_mask)) if ctx.vital_mask is not None else None
     if "ranking" in f and len(f["ranking"]):
-        figs["fig_rank_chart"] = rank_chart(f["ranking"])
+        jobs["fig_rank_chart"] = lambda: rank_chart(f["ranking"])
     if "agreement" in f and len(f["agreement"]):
-        figs["fig_agreement"] = agreement_heatmap(f["agreement"])
+        jobs["fig_agreement"] = lambda: agreement_heatmap(f["agreement"])
     if "contributors" in f and len(f["contributors"]):
-        figs["fig_tornado"] = tornado(f["contributors"])
+        jobs["fig_tornado"] = lambda: tornado(f["contributors"])
     if "design_review" in f and len(f["design_review"]) and ctx.workspace.grid_shape is not None:
-        figs["fig_p95_map"] = p95_map(f["design_review"], ctx.workspace)
+        jobs["fig_p95_map"] = lambda: p95_map(f["design_review"], ctx.workspace)
     if "convergence" in f and len(f["convergence"]):
         n_src = f["convergence"]["source"].nunique()
-        figs["fig_convergence"] = convergence_plot(f["convergence"], k=min(k, n_src) if k else None)
-    return figs
+        jobs["fig_convergence"] = lambda: convergence_plot(f["convergence"], k=min(k, n_src) if k else None)
+    return jobs
+
+
+def report_figures(ctx) -> dict:
+    """The ranking, design-review and convergence figures of a study (built now)."""
+    return {name: build() for name, build in report_figure_jobs(ctx).items()}

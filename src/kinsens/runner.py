@@ -275,6 +275,28 @@ def _manifest(ctx: StudyContext) -> dict:
     }
 
 
+def _render_figures(ctx: StudyContext, folder: Path) -> None:
+    """Render every figure into ``folder``, in up to two worker processes.
+
+    Figures are independent and matplotlib spends most of its time laying out
+    text, so rendering them in parallel halves this stage on two cores.
+    """
+    from joblib import Parallel, delayed
+
+    from .plotting import figure_jobs, render_figures
+
+    names = list(figure_jobs(ctx))
+    n_jobs = getattr(ctx, "mc_config", None)
+    n_jobs = 1 if n_jobs is None or n_jobs.n_jobs == 1 else min(2, os.cpu_count() or 1)
+    if n_jobs == 1:
+        render_figures(ctx, names, folder)
+    else:
+        groups = [names[i::n_jobs] for i in range(n_jobs)]
+        Parallel(n_jobs=n_jobs, backend="loky")(delayed(render_figures)(ctx, g, folder) for g in groups)
+    for name in names:
+        ctx.figures[name] = f"{name}.png"
+
+
 def write_outputs(ctx: StudyContext, out: Path, figures: bool = True) -> Path:
     """Write CSVs, figures and manifest atomically into ``out``."""
     out = Path(out)
@@ -284,14 +306,7 @@ def write_outputs(ctx: StudyContext, out: Path, figures: bool = True) -> Path:
         for key, frame in ctx.frames.items():
             frame.to_csv(tmp / f"{key}.csv", index=False, float_format="%.10g")
         if figures:
-            from .plotting import study_figures
-
-            for key, fig in study_figures(ctx).items():
-                fig.savefig(tmp / f"{key}.png", dpi=110, bbox_inches="tight")
-                ctx.figures[key] = f"{key}.png"
-                import matplotlib.pyplot as plt
-
-                plt.close(fig)
+            _render_figures(ctx, tmp)
         (tmp / "manifest.json").write_text(json.dumps(_manifest(ctx), indent=2))
         from .report import write_report
 

@@ -50,6 +50,8 @@ __all__ = ["PAR2"]
 TWO_PI = 2.0 * np.pi
 PHI1_MIN, PHI1_MAX = 19.0 * np.pi / 12.0, TWO_PI
 ELBOW_MIN, ELBOW_MAX = np.pi / 6.0, 11.0 * np.pi / 12.0
+#: elements per block of the closed-loop forward kinematics
+_BLOCK = 2**14
 
 _SOURCES = []
 for _i in (1, 2):
@@ -280,31 +282,67 @@ class PAR2(Mechanism):
         z += c0[:, 1, None]
         return np.stack([x, z]), np.ones(x.shape, dtype=bool)
 
-    def _closed_loop_position(self, q, dp):
+    def _closed_loop_position(self, q, dp, block: int = _BLOCK):
         """Exact forward kinematics of the perturbed closed loop (circle intersection).
 
         Motors at commanded angle + encoder offset; C lies on the circle of
-        centre ``K_i = P_i + La_i u_i + d_i g_i`` and radius ``Lb_i`` of each chain.
+        centre ``K_i = P_i + La_i u_i + d_i g_i`` and radius ``Lb_i`` of each
+        chain, on the side of ``K1 -> K2`` where the nominal pose has it.
+
+        The work runs in cache-sized blocks of about ``block`` elements (a
+        pose slice × a sample slice): the same floating-point operations in
+        the same order per element, so the result does not depend on
+        ``block``, but the ~20 temporaries stay in cache (about 2× faster than
+        whole-array numpy at a study's shapes).
         """
         c, s = np.cos, np.sin
-        La1, Lb1, D1, d1, p11, _ = self._perturbed_chain(0, q, dp)
-        La2, Lb2, D2, d2, p12, _ = self._perturbed_chain(1, q, dp)
-        k1x = D1 + La1 * c(p11) - d1
-        k1z = -La1 * s(p11)
-        k2x = -D2 - La2 * c(p12) + d2
-        k2z = -La2 * s(p12)
-        ex, ez = k2x - k1x, k2z - k1z
-        L2 = ex * ex + ez * ez
-        L = np.sqrt(L2)
-        a = (Lb1 * Lb1 - Lb2 * Lb2 + L2) / (2.0 * L)
-        h2 = Lb1 * Lb1 - a * a
-        ok = h2 >= 0.0
-        h = np.sqrt(np.where(ok, h2, np.nan))
-        # assembly mode of the nominal pose: the side of K1->K2 on which C lies
-        side = self._nominal_side(q)[:, None]
-        x = k1x + (a * ex - side * h * ez) / L
-        z = k1z + (a * ez + side * h * ex) / L
-        return np.stack([x, z]), ok
+        (La1n, Lb1n, D1n, d1n), (La2n, Lb2n, D2n, d2n) = self._chain
+        # per-sample parameters (n,), as in _perturbed_chain
+        La1, Lb1, D1, d1 = La1n + dp[:, 0], Lb1n + dp[:, 1], D1n + dp[:, 2], d1n + dp[:, 3]
+        La2, Lb2, D2, d2 = La2n + dp[:, 6], Lb2n + dp[:, 7], D2n + dp[:, 8], d2n + dp[:, 9]
+        nLa1, nLa2, nD2 = -La1, -La2, -D2
+        Lb1sq = Lb1 * Lb1
+        Lbd = Lb1sq - Lb2 * Lb2
+        e11, e12 = dp[:, 4], dp[:, 10]
+        side = self._nominal_side(q)
+        P, n = q.shape[0], dp.shape[0]
+        out = np.empty((2, P, n))
+        ok = np.empty((P, n), dtype=bool)
+        cb = min(n, block)
+        rb = max(1, block // cb)
+        for c0 in range(0, n, cb):
+            cs = slice(c0, min(n, c0 + cb))
+            for p0 in range(0, P, rb):
+                ps = slice(p0, min(P, p0 + rb))
+                p11 = q[ps, 0, None] + e11[cs]
+                p12 = q[ps, 2, None] + e12[cs]
+                k1x = D1[cs] + La1[cs] * c(p11)
+                k1x -= d1[cs]
+                k1z = nLa1[cs] * s(p11)
+                k2x = nD2[cs] - La2[cs] * c(p12)
+                k2x += d2[cs]
+                k2z = nLa2[cs] * s(p12)
+                ex = k2x - k1x
+                ez = k2z - k1z
+                L2 = ex * ex
+                L2 += ez * ez
+                L = np.sqrt(L2)
+                a = Lbd[cs] + L2
+                a /= 2.0 * L
+                h2 = Lb1sq[cs] - a * a
+                okb = np.greater_equal(h2, 0.0, out=ok[ps, cs])
+                h = np.full(h2.shape, np.nan)
+                np.sqrt(h2, out=h, where=okb)
+                h *= side[ps, None]
+                x = a * ex
+                x -= h * ez
+                x /= L
+                np.add(k1x, x, out=out[0, ps, cs])
+                z = a * ez
+                z += h * ex
+                z /= L
+                np.add(k1z, z, out=out[1, ps, cs])
+        return out, ok
 
     def _nominal_side(self, q):
         """+1/-1: the sign of cross(K2-K1, C-K1) at the nominal pose."""
