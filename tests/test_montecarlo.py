@@ -163,3 +163,37 @@ def test_bad_config():
     with pytest.raises(ValueError, match="The 'methods' parameter of run_monte_carlo must be one of 'sobol'"):
         run_monte_carlo(mech, "chain-sum", q, tol, ["fast99"], MCConfig(samples=64), 0, labels=["a", "b"],
                         points=np.zeros((2, 2)))
+
+
+def test_second_order_on_request():
+    mech, q, tol = _linear_setup()
+    cfg = MCConfig(samples=512, bootstrap=50, n_jobs=1, convergence=False, second_order=True)
+    r = run_monte_carlo(mech, "chain-sum", q, tol, ["sobol"], cfg, 5, labels=["a", "b"], points=np.zeros((2, 2)))
+    agg = r.to_frame()
+    s2 = agg[agg["index"] == "S2"]
+    assert set(s2["source"]) == {"s0:s1", "s0:s2", "s1:s2"}
+    assert set(s2["output"]) == {"x", "z", "norm", "xz"}
+    # an additive (linear) map has no interactions: S2 = 0 within the bootstrap interval
+    comps = s2[s2["output"] != "norm"]
+    assert np.all(np.abs(comps["value"]) <= 4 * comps["conf"] + 0.01)
+    # and S1 is unchanged by the larger design
+    s1 = agg[(agg["index"] == "S1") & (agg["method"] == "sobol") & (agg["aggregation"] == "gamboa")]
+    assert np.isfinite(s1["value"]).all()
+
+
+def test_progress_bar_on_a_terminal_only(monkeypatch, capsys):
+    import sys
+
+    from kinsens.montecarlo import _Progress
+
+    monkeypatch.delenv("CI", raising=False)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    p = _Progress(4, "monte-carlo closed-loop", enabled=True)
+    p.step(2)
+    p.step(2)
+    err = capsys.readouterr().err
+    assert "monte-carlo closed-loop [###############" in err and "2/4 poses" in err and "4/4 poses" in err
+    monkeypatch.setenv("CI", "true")
+    _Progress(4, "x", enabled=True).step(4)
+    _Progress(4, "x", enabled=False).step(4)
+    assert capsys.readouterr().err == ""

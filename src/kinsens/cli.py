@@ -1,4 +1,4 @@
-"""Command line: ``kinsens run STUDY.toml``, ``kinsens list``.
+"""Command line: ``kinsens run STUDY.toml ...``, ``kinsens list``, ``kinsens bench``.
 
 Thin: parse, load a validated StudySpec, call the public API, write outputs.
 """
@@ -29,6 +29,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     r.add_argument("--no-figures", action="store_true", help="write the tables only (faster)")
     sub.add_parser("list", help="registered mechanisms, their error sources, models and methods")
+    b = sub.add_parser("bench", help="benchmarks against baselines measured in the same run (bench.json, bench.md)")
+    b.add_argument("--quick", action="store_true", help="small sizes (under 2 minutes); figures, not targets")
+    b.add_argument("--out", default="reports/bench", help="output folder (default: reports/bench/)")
+    b.add_argument("--quiet", action="store_true", help="no progress messages")
     return p
 
 
@@ -63,8 +67,7 @@ def _cmd_run(args) -> int:
         ctx = run_study(spec, out=args.out, n_jobs=args.n_jobs, backend=args.backend, scheduler=args.scheduler,
                         samples=args.samples, quick=args.quick, quiet=args.quiet, figures=not args.no_figures)
         if not args.quiet:
-            summary = getattr(ctx, "summary_text", None)
-            print(summary if summary else f"wrote {ctx.out}")
+            print(ctx.summary_text or f"wrote {ctx.out}")
     return 0
 
 
@@ -83,6 +86,15 @@ def main(argv=None) -> int:
     try:
         if args.command == "list":
             return _cmd_list()
+        if args.command == "bench":
+            from pathlib import Path
+
+            from .bench import main_bench
+
+            out = main_bench(quick=args.quick, out=Path(args.out), quiet=args.quiet)
+            if not args.quiet:
+                print((out / "bench.md").read_text())
+            return 0
         return _cmd_run(args)
     except StudyError as exc:
         print(f"kinsens: error: {exc}", file=sys.stderr)

@@ -43,10 +43,12 @@ WORKSPACE_METHODS = ("sobol", "morris")
 POINT_METHODS = ("efast", "delta")
 
 # named children of the study seed (fixed order: adding one never shifts the others)
-_SEED_SLOTS = {"sobol": 0, "morris": 1, "efast": 2, "delta": 3, "bootstrap": 4, "pose": 5, "design": 6, "stats": 7}
+_SEED_SLOTS = {"sobol": 0, "morris": 1, "efast": 2, "delta": 3, "bootstrap": 4, "pose": 5, "design": 6, "stats": 7,
+               "workspace": 8, "points": 9}
 
 
 def study_seeds(seed) -> dict:
+    """Named, independent children of the study seed (a fixed slot each)."""
     children = spawn(seed, len(_SEED_SLOTS))
     return {k: children[i] for k, i in _SEED_SLOTS.items()}
 
@@ -206,8 +208,10 @@ def _chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, 
             a[bad] = np.nan
             res[f"sobol_{key}"] = a
         if cfg.second_order:
-            res["sobol_S2"] = est.S2
-            res["sobol_S2_conf"] = est.S2_conf
+            for key in ("S2", "S2_conf", "S2_boot"):
+                a = np.array(getattr(est, key), dtype=float)
+                a[bad] = np.nan
+                res[f"sobol_{key}"] = a
         if conv_sizes:
             n_rows_block = D + 2 if not cfg.second_order else 2 * D + 2
             conv = {}
@@ -571,6 +575,8 @@ def _aggregate(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:
                     emit("sobol", index, "gamboa", aggregate_gamboa(S, V), _expand_sources(gc, active), name)
                     mc = Z * Sb.mean(axis=0).std(axis=0, ddof=1)
                     emit("sobol", index, "mean", S.mean(axis=0), _expand_sources(mc, active), name)
+        if "sobol_S2" in pp and good.any():
+            _aggregate_s2(pp, good, active, names, targets, cfg, rows, model)
         for method, indices in (("morris", ("mu_star", "sigma")), ("efast", ("S1", "ST")),
                                 ("delta", ("delta", "S1"))):
             if f"{method}_{indices[0]}" not in pp:
@@ -587,6 +593,22 @@ def _aggregate(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:
                         emit(method, index, "gamboa", aggregate_gamboa(S[ok], V[ok]), np.nanmean(C, axis=0), name)
     return pd.DataFrame(rows, columns=["model", "method", "output", "source", "index", "value", "conf",
                                        "aggregation"])
+
+
+def _aggregate_s2(pp, good, active, names, targets, cfg, rows, model):
+    """Second-order Sobol indices (Saltelli 2002), Gamboa-aggregated, one row per pair ``a:b``."""
+    idx = np.flatnonzero(active)
+    for name, ks in targets:
+        S = _stack(pp["sobol_S2"][good], ks)  # (n, D, D), upper triangle
+        Sb = _stack(pp["sobol_S2_boot"][good], ks)  # (n, B, D, D)
+        V = _stack(pp["sobol_variance"][good], ks)
+        Vb = _stack(pp["sobol_variance_boot"][good], ks)
+        val = aggregate_gamboa(S, V)
+        conf, _ = aggregate_gamboa_bootstrap(Sb, Vb, conf_level=cfg.conf_level)
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                rows.append((model, "sobol", name, f"{names[idx[a]]}:{names[idx[b]]}", "S2", float(val[a, b]),
+                             float(conf[a, b]), "gamboa"))
 
 
 def _convergence(pp, mech, model, outputs, active, cfg) -> pd.DataFrame:

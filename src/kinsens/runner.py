@@ -24,10 +24,10 @@ import pandas as pd
 
 from . import __version__
 from ._validation import StudyError
+from .comparison import design_review, rankings, scores_frame, vital_verdict
 from .design import deterministic_design, monte_carlo_design
 from .indices import SingularDenominatorError, compute_indices
 from .mechanisms import UnreachableError
-from .comparison import design_review, rankings, scores_frame, vital_verdict
 from .montecarlo import POINT_METHODS, WORKSPACE_METHODS, MCConfig, run_monte_carlo, sample_methods, study_seeds
 from .ranking import agreement, auto_vital
 from .tolerances import tolerance_set
@@ -51,19 +51,25 @@ class StudyContext:
     results: dict = field(default_factory=dict)
     frames: dict = field(default_factory=dict)
     figures: dict = field(default_factory=dict)
-    log: list = field(default_factory=list)
+    mc_config: MCConfig | None = None
+    quick: bool = False
+    mc_design_samples: int | None = None
+    t0: float = 0.0
+    wall_time_s: float = 0.0
+    out: Path | None = None
+    summary_text: str = ""
 
 
 def prepare(spec) -> StudyContext:
     """Build mechanism, workspace, points and tolerances; StudyError on failure."""
     mech = spec.build_mechanism()
+    seeds = study_seeds(spec.seed)
+    w = spec.workspace
     try:
         if mech.task_space:
-            w = spec.workspace
             ws = rectangle(mech, w["x"], w["z"], w["grid"], w["quadrature"])
         else:
-            w = spec.workspace
-            ws = joint_space(mech, grid=w["grid"], samples=w["samples"], seed=spec.seed, prefix="w")
+            ws = joint_space(mech, grid=w["grid"], samples=w["samples"], seed=seeds["workspace"], prefix="w")
     except UnreachableError as exc:
         raise StudyError(spec.path, "workspace", f"is not reachable: {exc}") from None
     try:
@@ -73,7 +79,7 @@ def prepare(spec) -> StudyContext:
                 pts = paper13(spec.workspace["x"], spec.workspace["z"])
             points = from_points(mech, pts)
         else:
-            points = joint_space(mech, samples=spec.points["samples"], seed=spec.seed + 1, prefix="P")
+            points = joint_space(mech, samples=spec.points["samples"], seed=seeds["points"], prefix="P")
     except UnreachableError as exc:
         raise StudyError(spec.path, "points", f"is not reachable: {exc}") from None
     t = spec.tolerances
@@ -233,9 +239,9 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
     t0 = time.perf_counter()
     cfg = mc_config(spec, n_jobs=n_jobs, backend=backend, samples=samples, quick=quick, progress=not quiet)
     ctx = prepare(spec)
-    ctx.t0 = t0
-    ctx.mc_config, ctx.quick = cfg, quick
-    ctx.mc_design_samples = (min(spec.mc_samples, 512) if quick else spec.mc_samples) if spec.methods else None
+    ctx.t0, ctx.mc_config, ctx.quick = t0, cfg, quick
+    if spec.methods:
+        ctx.mc_design_samples = min(spec.mc_samples, 512) if quick else spec.mc_samples
     _deterministic(ctx)
     ctx.vital_mask = _vital(ctx)
     _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
@@ -266,9 +272,9 @@ def _manifest(ctx: StudyContext) -> dict:
         "vital": [n for n, v in zip(ctx.mechanism.source_names, ctx.vital_mask) if v],
         "limit_violations": [{"pose": a, "note": b} for a, b in ctx.workspace.violations() + ctx.points.violations()],
         "versions": _versions(),
-        "quick": bool(getattr(ctx, "quick", False)),
+        "quick": ctx.quick,
         "monte_carlo": dataclasses.asdict(ctx.mc_config) if spec.methods else None,
-        "mc_design_samples": getattr(ctx, "mc_design_samples", None),
+        "mc_design_samples": ctx.mc_design_samples,
         "wall_time_s": round(ctx.wall_time_s, 3),  # computation; total_time_s adds figures and report
         "files": sorted(f"{k}.csv" for k in ctx.frames) + sorted(f"{k}.png" for k in ctx.figures)
         + ["report.html", "summary.md"],
@@ -286,8 +292,8 @@ def _render_figures(ctx: StudyContext, folder: Path) -> None:
     from .plotting import figure_jobs, render_figures
 
     names = list(figure_jobs(ctx))
-    n_jobs = getattr(ctx, "mc_config", None)
-    n_jobs = 1 if n_jobs is None or n_jobs.n_jobs == 1 else min(2, os.cpu_count() or 1)
+    cfg = ctx.mc_config
+    n_jobs = 1 if cfg is None or cfg.n_jobs == 1 else min(2, os.cpu_count() or 1)
     if n_jobs == 1:
         render_figures(ctx, names, folder)
     else:
