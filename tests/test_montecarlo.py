@@ -197,3 +197,14 @@ def test_progress_bar_on_a_terminal_only(monkeypatch, capsys):
     _Progress(4, "x", enabled=True).step(4)
     _Progress(4, "x", enabled=False).step(4)
     assert capsys.readouterr().err == ""
+
+
+def test_deterministic_across_n_jobs_at_a_realistic_size(par2_small):
+    """Large enough for OpenBLAS to thread the bootstrap gemm in-process (n_jobs=1)."""
+    m, ws = par2_small
+    tol = tolerance_set(m.sources, linear=0.1, angular=0.1)
+    frames = [_frames(run_monte_carlo(m, "closed-loop", ws.q, tol, ["sobol"],
+                                      MCConfig(samples=1024, bootstrap=100, n_jobs=n, convergence=False), 4,
+                                      labels=ws.labels, points=ws.points)) for n in (1, 2)]
+    for a, b in zip(*frames):
+        pd.testing.assert_frame_equal(a, b, check_exact=True)

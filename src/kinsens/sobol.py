@@ -408,7 +408,22 @@ class SobolEstimate:
         )
 
 
-def saltelli_indices(
+def saltelli_indices(Y, D, **kwargs) -> SobolEstimate:
+    """First-, total- (and second-) order Sobol' indices of many outputs at once.
+
+    See :func:`_saltelli_indices` for the parameters. The bootstrap's matrix
+    products run with single-threaded BLAS: multi-threaded and single-threaded
+    gemm round differently, and loky workers run BLAS single-threaded, so this
+    keeps results bit-identical whether the analysis runs in this process
+    (``n_jobs=1``) or in workers.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _saltelli_indices(Y, D, **kwargs)
+
+
+def _saltelli_indices(
     Y,
     D,
     *,

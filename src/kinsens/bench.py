@@ -1,0 +1,1486 @@
+"""Benchmark suite: kinsens against baselines measured in the same run.
+
+``kinsens bench [--quick] [--out DIR]`` runs five cases and writes
+``bench.json`` (machine facts, package versions, every figure with its median,
+minimum and maximum over repeats) and ``bench.md`` (a readable table with the
+ratios and whether each target is met). Absolute times are noisy on shared
+machines, so every target is a **ratio against a baseline run in the same
+process tree, in the same run**:
+
+1. *Exact FK throughput* -- ``PAR2().perturbed_position("closed-loop", q, dp)``
+   on the flagship workspace (105 poses) times its Saltelli machines, against
+   a per-evaluation :func:`scipy.optimize.fsolve` on the closure equations, a
+   pure-Python closed-form loop, and the trigonometric floor (the ``np.cos`` /
+   ``np.sin`` calls of the two perturbed motor angles, timed alone on arrays
+   of the same shape).
+2. *Multi-output Sobol analysis* -- :func:`kinsens.sobol.saltelli_indices` on
+   ``Y`` of shape ``(P, 3, N (D + 2))`` against
+   :func:`SALib.analyze.sobol.analyze` called once per output (timed on a few
+   outputs, extrapolated per output), point estimates checked to 1e-10.
+3. *Whole flagship study* -- :func:`kinsens.runner.run_study` on
+   ``studies/par2_paper.toml`` against a plain SALib ``ProblemSpec`` script
+   (sample, per-sample scalar FK loop, ``analyze_sobol`` per output), both in
+   subprocesses, time and peak memory; the baseline runs on a subset of poses
+   and is extrapolated linearly in poses.
+4. *Scaling* -- wall time of the Monte-Carlo stage
+   (:func:`kinsens.montecarlo.run_monte_carlo`, sobol, closed-loop) over an 8x
+   (or wider) range of ``N x poses`` (log-log least-squares slope), and the
+   speed-up of ``n_jobs=2`` over ``n_jobs=1``.
+5. *Memory* -- peak RSS of the ``N = 2^16 x 1000``-pose Monte-Carlo study in a
+   subprocess (the whole process tree, sampled, and the largest process).
+
+Benchmarks measure; they never fail on speed. The one assertion is a
+correctness check (case 2: kinsens' point estimates equal SALib's to 1e-10).
+The environment (``OPENBLAS_NUM_THREADS`` etc.) is left as it is and
+recorded. Two probes describe the machine: the *parallel capacity* (a
+CPU-bound loop alone versus two copies at once, the ceiling of any
+``n_jobs = 2`` speed-up) and the *BLAS stall ratio* (per-call time of the
+``gemm`` that :func:`~kinsens.sobol.saltelli_indices` issues, in the
+benchmark process versus in a diagnostic child limited to one BLAS thread;
+no figure is measured in such a child).
+
+Subprocesses run ``python -c "from kinsens.bench import _child; ..."`` with
+``kinsens`` importable from the same location as this module; every
+baseline lives in this module, so an installed ``kinsens`` can run the
+suite without the repository (only the flagship study file is read from
+``studies/``).
+"""
+
+from __future__ import annotations
+
+import cProfile
+import io
+import json
+import math
+import os
+import platform
+import pstats
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "BenchSettings",
+    "bench_settings",
+    "main_bench",
+    "stats",
+    "loglog_slope",
+    "fk_closed_loop_scalar",
+    "fk_chain_sum_scalar",
+    "salib_pipeline",
+]
+
+#: packages whose versions are recorded
+PACKAGES = ("kinsens", "numpy", "scipy", "pandas", "SALib", "joblib", "matplotlib", "dask", "distributed")
+#: thread-control environment variables recorded (never set) by the suite
+THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+              "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "GOTO_NUM_THREADS")
+
+STUDY_FILE = "studies/par2_paper.toml"
+_MARK = "KINSENS-BENCH-RESULT "
+
+# targets: (case, key, label, op, threshold, unit)
+TARGETS = (
+    ("fk", "vs_fsolve", "FK throughput / fsolve loop", ">=", 300.0, "x"),
+    ("fk", "vs_python", "FK throughput / pure-Python loop", ">=", 10.0, "x"),
+    ("fk", "vs_trig_floor", "FK throughput / trigonometric floor", ">=", 0.5, "fraction"),
+    ("sobol", "vs_salib", "SALib time per output / kinsens time per output", ">=", 20.0, "x"),
+    ("study", "vs_salib", "SALib pipeline time / flagship study time", ">=", 20.0, "x"),
+    ("study", "flagship_s", "flagship study wall time", "<", 120.0, "s"),
+    ("scaling", "slope", "log-log slope of MC time vs N x poses", "in", (0.9, 1.1), ""),
+    ("scaling", "speedup", "MC stage speed-up n_jobs=2 / n_jobs=1", ">=", 1.6, "x"),
+    ("memory", "peak_gb", "peak RSS, N = 2^16 x 1000 poses (process tree)", "<", 2.0, "GB"),
+)
+
+
+# --------------------------------------------------------------------------- #
+# settings
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class BenchSettings:
+    """Sizes of every case.
+
+    Attributes
+    ----------
+    quick : bool
+        The reduced suite (CI smoke test, < 2 minutes).
+    repeats : int
+        Repeats of the fast, in-process timings (median, min, max).
+    fk_samples : int
+        Saltelli base size N of the FK case; ``N (D + 2)`` machines per pose.
+    fk_python_rows, fk_fsolve_rows : int
+        Machines per pose (the first rows of the same design) evaluated by the
+        pure-Python and the fsolve baselines, at every pose.
+    sobol_samples : int
+        Saltelli base size N of the Sobol case.
+    sobol_salib_outputs : int
+        Outputs analysed by SALib (spread over poses and components).
+    study_samples : int or None
+        ``samples`` override of the flagship study (None = the study's).
+    study_quick : bool
+        ``quick=True`` for :func:`kinsens.runner.run_study`.
+    study_repeats : int
+    baseline_poses : int
+        Poses (evenly spaced over the 105) on which the SALib pipeline runs.
+    scaling_samples : tuple of int
+        Base sizes N of the scaling case (at every workspace pose).
+    speedup_repeats : int
+        Repeats of every Monte-Carlo run of the scaling case.
+    memory_samples : int
+    memory_grid : tuple of int
+        ``(nx, nz)`` over the flagship rectangle.
+    probe_seconds : float
+        Length of the CPU-bound loop of the parallel-capacity probe.
+    """
+
+    quick: bool
+    repeats: int
+    fk_samples: int
+    fk_python_rows: int
+    fk_fsolve_rows: int
+    sobol_samples: int
+    sobol_salib_outputs: int
+    study_samples: int | None
+    study_quick: bool
+    study_repeats: int
+    baseline_poses: int
+    scaling_samples: tuple
+    speedup_repeats: int
+    memory_samples: int
+    memory_grid: tuple
+    probe_seconds: float
+
+
+def bench_settings(quick: bool) -> BenchSettings:
+    """The sizes of the full (``quick=False``) or the quick suite."""
+    if quick:
+        return BenchSettings(quick=True, repeats=3, fk_samples=256, fk_python_rows=100, fk_fsolve_rows=2,
+                             sobol_samples=256, sobol_salib_outputs=3, study_samples=256, study_quick=True,
+                             study_repeats=1, baseline_poses=8, scaling_samples=(128, 256, 512, 1024),
+                             speedup_repeats=2, memory_samples=2**10, memory_grid=(10, 10), probe_seconds=0.3)
+    return BenchSettings(quick=False, repeats=5, fk_samples=4096, fk_python_rows=1000, fk_fsolve_rows=10,
+                         sobol_samples=4096, sobol_salib_outputs=6, study_samples=None, study_quick=False,
+                         study_repeats=2, baseline_poses=15, scaling_samples=(2048, 4096, 8192, 16384),
+                         speedup_repeats=3, memory_samples=2**16, memory_grid=(40, 25), probe_seconds=1.0)
+
+
+# --------------------------------------------------------------------------- #
+# small helpers
+# --------------------------------------------------------------------------- #
+def stats(values, unit: str = "") -> dict:
+    """Median, min and max of repeated measurements.
+
+    Parameters
+    ----------
+    values : sequence of float
+    unit : str
+
+    Returns
+    -------
+    dict
+        ``{"median", "min", "max", "n", "unit"}``.
+    """
+    a = np.asarray(list(values), dtype=float)
+    return {"median": float(np.median(a)), "min": float(a.min()), "max": float(a.max()), "n": int(a.size),
+            "unit": unit}
+
+
+def _rate(n_eval: int, times) -> dict:
+    """Evaluations per second for each repeat time."""
+    return stats([n_eval / t for t in times], "evals/s")
+
+
+def loglog_slope(x, y) -> float:
+    """Least-squares slope of ``log y`` against ``log x``.
+
+    Parameters
+    ----------
+    x, y : sequence of float, positive
+
+    Returns
+    -------
+    float
+    """
+    lx, ly = np.log(np.asarray(x, dtype=float)), np.log(np.asarray(y, dtype=float))
+    return float(np.polyfit(lx, ly, 1)[0])
+
+
+def _repeat(fn, n: int) -> list[float]:
+    """Wall times (``time.perf_counter``) of ``n`` calls of ``fn``."""
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def _profile_rows(pr: cProfile.Profile, top: int = 8, by: str = "tottime_s", only: str | None = None) -> list[dict]:
+    """The ``top`` functions of a finished profile, by own (``tottime_s``) or cumulative time.
+
+    ``only`` keeps the functions whose file path contains that string.
+    """
+    st = pstats.Stats(pr, stream=io.StringIO())
+    rows = []
+    for (file, line, func), (_, nc, tt, ct, _) in st.stats.items():
+        if only is not None and only not in file:
+            continue
+        rows.append({"function": f"{Path(file).name}:{line}({func})", "ncalls": int(nc), "tottime_s": float(tt),
+                     "cumtime_s": float(ct)})
+    rows.sort(key=lambda r: -r[by])
+    total = sum(tt for (_, _, tt, _, _) in st.stats.values())  # the profiled wall time, about
+    for r in rows:
+        r["share"] = r[by] / total if total > 0 else float("nan")
+    return rows[:top]
+
+
+def _profile(fn, top: int = 8) -> list[dict]:
+    """Run ``fn`` under cProfile; the ``top`` functions by own time."""
+    pr = cProfile.Profile()
+    pr.enable()
+    try:
+        fn()
+    finally:
+        pr.disable()
+    return _profile_rows(pr, top)
+
+
+def _log(quiet: bool, msg: str) -> None:
+    if not quiet:
+        print(f"kinsens bench: {msg}", file=sys.stderr, flush=True)
+
+
+def _find_study() -> Path:
+    here = Path(__file__).resolve()
+    for base in (Path.cwd(), *here.parents):
+        p = base / STUDY_FILE
+        if p.is_file():
+            return p
+    raise FileNotFoundError(
+        f"kinsens bench needs the flagship study file {STUDY_FILE!r}; it was found neither under the current "
+        f"directory ({Path.cwd()}) nor above {here.parent}. Run the benchmark from the repository root."
+    )
+
+
+def _flagship(study_path: Path):
+    """The flagship's spec and prepared context (mechanism, workspace, tolerances)."""
+    from .runner import prepare
+    from .study import load_study
+
+    spec = load_study(study_path)
+    return spec, prepare(spec)
+
+
+def _saltelli_samples(ctx, spec, n: int) -> np.ndarray:
+    from .montecarlo import MCConfig, sample_methods, study_seeds
+
+    cfg = MCConfig(samples=n, bootstrap=spec.bootstrap, second_order=False)
+    return sample_methods(["sobol"], ctx.tolerances, cfg, study_seeds(spec.seed))["sobol"]
+
+
+# --------------------------------------------------------------------------- #
+# scalar baselines (what a user writes first)
+# --------------------------------------------------------------------------- #
+def fk_closed_loop_scalar(La1, Lb1, D1, d1, phi11, La2, Lb2, D2, d2, phi12, side):
+    """Closed-loop PAR2 forward kinematics of one machine, pure Python.
+
+    The same circle intersection as ``PAR2._closed_loop_position``: ``C`` is
+    at distance ``Lb_i`` from ``K_i = P_i + La_i u_i + d_i g_i`` (z down).
+
+    Parameters
+    ----------
+    La1, Lb1, D1, d1, La2, Lb2, D2, d2 : float
+        Perturbed lengths, mm.
+    phi11, phi12 : float
+        Motor angles (commanded + encoder offset), rad.
+    side : float
+        +1 or -1, the assembly mode of the nominal pose.
+
+    Returns
+    -------
+    (x, z) : tuple of float
+        mm; ``(nan, nan)`` if the machine cannot assemble.
+    """
+    k1x = D1 + La1 * math.cos(phi11) - d1
+    k1z = -La1 * math.sin(phi11)
+    k2x = -D2 - La2 * math.cos(phi12) + d2
+    k2z = -La2 * math.sin(phi12)
+    ex = k2x - k1x
+    ez = k2z - k1z
+    L2 = ex * ex + ez * ez
+    L = math.sqrt(L2)
+    a = (Lb1 * Lb1 - Lb2 * Lb2 + L2) / (2.0 * L)
+    h2 = Lb1 * Lb1 - a * a
+    if not h2 >= 0.0:
+        return math.nan, math.nan
+    h = math.sqrt(h2)
+    return k1x + (a * ex - side * h * ez) / L, k1z + (a * ez + side * h * ex) / L
+
+
+def fk_chain_sum_scalar(nominal, q, e):
+    """Chain-sum (paper) error of one machine at one pose, pure Python.
+
+    ``sum_i C_i(p + dp_i) - C_i(p)`` with ``C_i`` the open-chain position of
+    chain ``i`` (paper eq. 25).
+
+    Parameters
+    ----------
+    nominal : sequence of two (La, Lb, D, d) tuples
+        Nominal geometry of chains 1 and 2, mm.
+    q : sequence of 4 float
+        Pose ``(phi11, phi21, phi12, phi22)``, rad.
+    e : sequence of 12 float
+        Error vector in eq. 31 order, mm / rad.
+
+    Returns
+    -------
+    (ex, ez) : tuple of float
+        End-effector error, mm.
+    """
+    cos, sin = math.cos, math.sin
+    ex = ez = 0.0
+    for i in (0, 1):
+        La, Lb, D, d = nominal[i]
+        o = 6 * i
+        p1, p2 = q[2 * i], q[2 * i + 1]
+        La_, Lb_, D_, d_ = La + e[o], Lb + e[o + 1], D + e[o + 2], d + e[o + 3]
+        p1_, p2_ = p1 + e[o + 4], p2 + e[o + 5]
+        if i == 0:
+            x1 = D_ + La_ * cos(p1_) - Lb_ * cos(p2_) - d_
+            x0 = D + La * cos(p1) - Lb * cos(p2) - d
+        else:
+            x1 = -D_ - La_ * cos(p1_) + Lb_ * cos(p2_) + d_
+            x0 = -D - La * cos(p1) + Lb * cos(p2) + d
+        z1 = -La_ * sin(p1_) - Lb_ * sin(p2_)
+        z0 = -La * sin(p1) - Lb * sin(p2)
+        ex += x1 - x0
+        ez += z1 - z0
+    return ex, ez
+
+
+def _closure_residual(C, k1x, k1z, lb1, k2x, k2z, lb2):
+    """Closure equations ``|C - K_i|^2 - Lb_i^2`` of the closed loop."""
+    x, z = C
+    return [(x - k1x) ** 2 + (z - k1z) ** 2 - lb1**2, (x - k2x) ** 2 + (z - k2z) ** 2 - lb2**2]
+
+
+def _fsolve_loop(nominal, q, side, C0, X):
+    """Per-evaluation fsolve from the nominal point; (positions, ier)."""
+    from scipy.optimize import fsolve
+
+    (La1, Lb1, D1, d1), (La2, Lb2, D2, d2) = nominal
+    P, n = len(q), len(X)
+    pos = np.empty((2, P, n))
+    ier = np.empty((P, n), dtype=int)
+    Xl = X.tolist()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for p in range(P):
+            q11, q12, x0 = float(q[p, 0]), float(q[p, 2]), C0[p]
+            for k, e in enumerate(Xl):
+                la1, p11, la2, p12 = La1 + e[0], q11 + e[4], La2 + e[6], q12 + e[10]
+                k1x = D1 + e[2] + la1 * math.cos(p11) - (d1 + e[3])
+                k1z = -la1 * math.sin(p11)
+                k2x = -(D2 + e[8]) - la2 * math.cos(p12) + (d2 + e[9])
+                k2z = -la2 * math.sin(p12)
+                sol, _, flag, _ = fsolve(_closure_residual, x0, args=(k1x, k1z, Lb1 + e[1], k2x, k2z, Lb2 + e[7]),
+                                         full_output=True)
+                pos[:, p, k] = sol
+                ier[p, k] = flag
+    return pos, ier
+
+
+def _python_loop(nominal, q, side, X):
+    """Pure-Python closed-form loop over poses x machines; positions (2, P, n)."""
+    (La1, Lb1, D1, d1), (La2, Lb2, D2, d2) = nominal
+    Xl = X.tolist()
+    ql = q.tolist()
+    sl = side.tolist()
+    fk = fk_closed_loop_scalar
+    rows = []
+    for p in range(len(ql)):
+        q11, q12, s = ql[p][0], ql[p][2], sl[p]
+        rows.append([fk(La1 + e[0], Lb1 + e[1], D1 + e[2], d1 + e[3], q11 + e[4],
+                        La2 + e[6], Lb2 + e[7], D2 + e[8], d2 + e[9], q12 + e[10], s) for e in Xl])
+    return np.asarray(rows).transpose(2, 0, 1)
+
+
+# --------------------------------------------------------------------------- #
+# the plain SALib pipeline (case 3 baseline)
+# --------------------------------------------------------------------------- #
+def salib_pipeline(spec, ctx, pose_index, n_samples: int, models=("closed-loop", "chain-sum"),
+                   num_resamples: int = 100, seed: int = 1) -> dict:
+    """The obvious SALib script for the flagship's Monte-Carlo job.
+
+    For each model: ``ProblemSpec`` with the 12 tolerances, ``sample_sobol``
+    (N, no second order), ``evaluate`` with a per-sample loop that calls a
+    scalar pure-Python FK at every pose, ``analyze_sobol`` of every output
+    (``x``, ``z`` error and error norm per pose). Nominal joint angles come
+    from kinsens' vectorised inverse kinematics (not timed as part of the
+    work: a user would need them too).
+
+    Parameters
+    ----------
+    spec : StudySpec
+    ctx : StudyContext
+        From :func:`kinsens.runner.prepare` (mechanism, workspace, tolerances).
+    pose_index : sequence of int
+        Workspace poses evaluated.
+    n_samples : int
+        Saltelli base size N.
+    models : sequence of str
+    num_resamples : int
+    seed : int
+
+    Returns
+    -------
+    dict
+        Per model: ``sample_s``, ``evaluate_s``, ``analyse_s`` and
+        ``n_outputs``; plus ``n_poses`` and ``n_rows``.
+    """
+    from SALib import ProblemSpec
+
+    mech, tol = ctx.mechanism, ctx.tolerances
+    prob = tol.salib_problem()
+    q = ctx.workspace.q[list(pose_index)]
+    side = mech._nominal_side(q).tolist()
+    nominal = [tuple(map(float, row)) for row in mech._chain]
+    (La1, Lb1, D1, d1), (La2, Lb2, D2, d2) = nominal
+    ql = q.tolist()
+    P = len(ql)
+    out = {"n_poses": P}
+    for model in models:
+        names = [f"{i}:{o}" for i in range(P) for o in ("x", "z", "norm")]
+        sp = ProblemSpec({"names": prob["names"], "bounds": prob["bounds"], "outputs": names})
+        t0 = time.perf_counter()
+        sp.sample_sobol(n_samples, calc_second_order=False, seed=seed)
+        t1 = time.perf_counter()
+
+        if model == "closed-loop":
+            nominal_xz = [fk_closed_loop_scalar(La1, Lb1, D1, d1, qq[0], La2, Lb2, D2, d2, qq[2], s)
+                          for qq, s in zip(ql, side)]
+
+            def model_fn(X):
+                Y = np.empty((len(X), 3 * P))
+                for r, e in enumerate(X.tolist()):
+                    for p in range(P):
+                        qq = ql[p]
+                        x, z = fk_closed_loop_scalar(La1 + e[0], Lb1 + e[1], D1 + e[2], d1 + e[3], qq[0] + e[4],
+                                                     La2 + e[6], Lb2 + e[7], D2 + e[8], d2 + e[9],
+                                                     qq[2] + e[10], side[p])
+                        ex, ez = x - nominal_xz[p][0], z - nominal_xz[p][1]
+                        Y[r, 3 * p: 3 * p + 3] = (ex, ez, math.sqrt(ex * ex + ez * ez))
+                return Y
+        else:
+            def model_fn(X):
+                Y = np.empty((len(X), 3 * P))
+                for r, e in enumerate(X.tolist()):
+                    for p in range(P):
+                        ex, ez = fk_chain_sum_scalar(nominal, ql[p], e)
+                        Y[r, 3 * p: 3 * p + 3] = (ex, ez, math.sqrt(ex * ex + ez * ez))
+                return Y
+
+        sp.evaluate(model_fn)
+        t2 = time.perf_counter()
+        sp.analyze_sobol(calc_second_order=False, num_resamples=num_resamples, conf_level=spec.conf_level,
+                         seed=seed)
+        t3 = time.perf_counter()
+        out[model] = {"sample_s": t1 - t0, "evaluate_s": t2 - t1, "analyse_s": t3 - t2, "n_outputs": len(names)}
+        out["n_rows"] = int(sp.samples.shape[0])
+    return out
+
+
+# --------------------------------------------------------------------------- #
+# subprocesses: child entry point and a measuring launcher
+# --------------------------------------------------------------------------- #
+def _time_stages(module, names) -> dict:
+    """Wrap ``module.<name>`` so that each call adds its wall time to the returned dict.
+
+    ``run_study`` looks its stage functions up in the module at call time, so
+    this measures the stages of an unmodified run (in a child process only).
+    """
+    totals = {}
+
+    def wrap(name, fn):
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                totals[name] = totals.get(name, 0.0) + time.perf_counter() - t0
+
+        return timed
+
+    for name in names:
+        setattr(module, name, wrap(name, getattr(module, name)))
+    return totals
+
+
+def _child(argv) -> None:
+    """Entry point of the measured subprocesses: ``case`` and a JSON argument."""
+    case, args = argv[0], json.loads(argv[1])
+    t_start = time.perf_counter()
+    if case == "study":
+        from . import runner
+        from .study import load_study
+
+        stages = _time_stages(runner, ("prepare", "_deterministic", "_design", "_monte_carlo", "write_outputs"))
+        spec = load_study(args["study"])
+        pr = cProfile.Profile() if args.get("profile") else None
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            if pr is not None:
+                pr.enable()
+            runner.run_study(spec, out=Path(tmp) / "out", quiet=True, samples=args["samples"], quick=args["quick"])
+            if pr is not None:
+                pr.disable()
+            res = {"wall_s": time.perf_counter() - t0, "stages_s": stages}
+        if pr is not None:
+            res["profile"] = _profile_rows(pr, 8)
+            res["profile_kinsens"] = _profile_rows(pr, 10, by="cumtime_s", only=f"kinsens{os.sep}")
+    elif case == "salib":
+        spec, ctx = _flagship(Path(args["study"]))
+        res = salib_pipeline(spec, ctx, args["poses"], args["samples"], num_resamples=args["bootstrap"])
+    elif case == "memory":
+        from .montecarlo import run_monte_carlo
+        from .runner import mc_config
+        from .workspace import rectangle
+
+        spec, ctx = _flagship(Path(args["study"]))
+        w = spec.workspace
+        ws = rectangle(ctx.mechanism, w["x"], w["z"], args["grid"], w["quadrature"])
+        cfg = mc_config(spec, samples=args["samples"])
+        t0 = time.perf_counter()
+        r = run_monte_carlo(ctx.mechanism, "closed-loop", ws.q, ctx.tolerances, ["sobol"], cfg, spec.seed,
+                            labels=ws.labels, points=ws.points)
+        res = {"wall_s": time.perf_counter() - t0, "n_poses": ws.n_poses, "n_rows": r.n_rows["sobol"],
+               "bootstrap": cfg.bootstrap, "n_jobs": cfg.n_jobs}
+    elif case == "gemm":
+        res = {"ms": _gemm_times(args["budget_s"])}
+    elif case == "spin":
+        # parallel-capacity probe: wait for a common start, then a CPU-bound loop
+        while time.time() < args["start"]:
+            time.sleep(0.001)
+        t0 = time.perf_counter()
+        s = 0
+        for i in range(args["iterations"]):
+            s += i
+        res = {"wall_s": time.perf_counter() - t0}
+    else:  # pragma: no cover - internal
+        raise ValueError(f"unknown benchmark child case {case!r}")
+    res["child_total_s"] = time.perf_counter() - t_start
+    res["self_hwm_kb"] = _proc_mem_kb("self")[1] if os.path.isdir("/proc") else 0
+    print(_MARK + json.dumps(res), flush=True)
+
+
+def _child_env(extra: dict | None = None) -> dict:
+    """The parent's environment, with this kinsens first on PYTHONPATH (and ``extra``, for probes only)."""
+    env = dict(os.environ, **(extra or {}))
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _proc_children() -> dict:
+    """ppid -> [pid] for every process in /proc."""
+    kids: dict = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat", "rb") as f:
+                ppid = int(f.read().rsplit(b")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        kids.setdefault(ppid, []).append(int(d))
+    return kids
+
+
+def _tree(pid: int) -> list[int]:
+    kids = _proc_children()
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(kids.get(p, ()))
+    return out
+
+
+def _proc_mem_kb(pid) -> tuple[int, int, int]:
+    """``(VmRSS, VmHWM, Pss)`` of a process in kB (0 where unreadable).
+
+    ``VmHWM`` is the peak RSS of the process since its ``exec``: unlike
+    ``ru_maxrss`` of ``wait4``/``RUSAGE_CHILDREN`` on Linux, it does not
+    include the RSS of the parent that spawned it.
+    """
+    rss = hwm = pss = 0
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1])
+                elif line.startswith("VmHWM:"):
+                    hwm = int(line.split()[1])
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Pss:"):
+                    pss = int(line.split()[1])
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    return rss, hwm, pss
+
+
+class _TreeSampler(threading.Thread):
+    """Samples the memory of a process and its descendants every ``interval`` s (Linux /proc).
+
+    Attributes
+    ----------
+    peak_rss_kb, peak_pss_kb : int
+        Largest sampled sum of RSS / PSS over the tree.
+    hwm_kb : dict
+        pid -> largest ``VmHWM`` seen (the peak RSS of that process).
+    """
+
+    def __init__(self, pid: int, interval: float = 0.05):
+        super().__init__(daemon=True)
+        self.pid, self.interval = pid, interval
+        self.peak_rss_kb = self.peak_pss_kb = 0
+        self.hwm_kb: dict = {}
+        self.max_processes = 0
+        self.samples = 0
+        self._halt = threading.Event()
+        self.available = os.path.isdir("/proc")
+
+    def run(self):
+        if not self.available:
+            return
+        while not self._halt.is_set():
+            pids = _tree(self.pid)
+            mem = [(p, *_proc_mem_kb(p)) for p in pids]
+            self.peak_rss_kb = max(self.peak_rss_kb, sum(m[1] for m in mem))
+            self.peak_pss_kb = max(self.peak_pss_kb, sum(m[3] for m in mem))
+            for p, _, hwm, _ in mem:
+                self.hwm_kb[p] = max(self.hwm_kb.get(p, 0), hwm)
+            self.max_processes = max(self.max_processes, len(pids))
+            self.samples += 1
+            self._halt.wait(self.interval)
+
+    def stop(self):
+        self._halt.set()
+        self.join()
+
+
+def _run_child(case: str, args: dict, *, sample_memory: bool = True, env_extra: dict | None = None) -> dict:
+    """Run a child case in a fresh interpreter; its result plus time and memory.
+
+    Returns the child's JSON result with ``process_wall_s`` (parent clock,
+    interpreter start included), ``wait4_maxrss_kb`` (recorded only: on Linux
+    it includes the RSS of this process at the time it spawned the child)
+    and, on Linux, ``tree_rss_kb`` / ``tree_pss_kb`` (peak of the summed RSS /
+    PSS of the child and its descendants, sampled every 50 ms),
+    ``process_peak_kb`` (the largest ``VmHWM`` of any process of the tree) and
+    ``sum_process_peaks_kb``.
+    """
+    code = "import sys; from kinsens.bench import _child; _child(sys.argv[1:])"
+    with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-c", code, case, json.dumps(args)], stdout=fo, stderr=fe,
+                                env=_child_env(env_extra))
+        sampler = _TreeSampler(proc.pid) if sample_memory else None
+        if sampler is not None:
+            sampler.start()
+        try:
+            _, status, ru = os.wait4(proc.pid, 0)
+        finally:
+            if sampler is not None:
+                sampler.stop()
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        fo.seek(0)
+        fe.seek(0)
+        stdout, stderr = fo.read(), fe.read()
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark child {case!r} failed with exit status {proc.returncode}:\n"
+                           + "\n".join(stderr.splitlines()[-25:]))
+    line = [ln for ln in stdout.splitlines() if ln.startswith(_MARK)][-1]
+    res = json.loads(line[len(_MARK):])
+    res["process_wall_s"] = wall
+    res["wait4_maxrss_kb"] = int(ru.ru_maxrss)  # on Linux includes the spawning parent's RSS: not used
+    if sampler is not None and sampler.available and sampler.samples:
+        hwm = dict(sampler.hwm_kb)
+        if res.get("self_hwm_kb"):
+            hwm[proc.pid] = max(hwm.get(proc.pid, 0), res["self_hwm_kb"])
+        res["tree_rss_kb"] = sampler.peak_rss_kb
+        res["tree_pss_kb"] = sampler.peak_pss_kb
+        res["process_peak_kb"] = max(hwm.values()) if hwm else 0
+        res["sum_process_peaks_kb"] = sum(hwm.values())
+        res["tree_max_processes"] = sampler.max_processes
+    return res
+
+
+def _peak_gb(r: dict) -> float:
+    """Peak memory of a child's tree: the larger of the sampled tree RSS and the largest process peak."""
+    kb = max(r.get("tree_rss_kb", 0), r.get("process_peak_kb", 0)) or r["wait4_maxrss_kb"]
+    return kb / 1024**2
+
+
+# --------------------------------------------------------------------------- #
+# machine facts and probes
+# --------------------------------------------------------------------------- #
+def _cpuinfo() -> dict:
+    info = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if ":" not in line:
+                    if info:
+                        break
+                    continue
+                k, v = (s.strip() for s in line.split(":", 1))
+                if k in ("model name", "cpu family", "model", "cpu MHz", "cache size") and k not in info:
+                    info[k] = v
+    except OSError:
+        info["model name"] = platform.processor() or None
+    return info
+
+
+def _meminfo_gb() -> float | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemTotal:"):
+                    return int(line.split()[1]) / 1024**2
+    except OSError:
+        pass
+    return None
+
+
+def _blas_info() -> dict:
+    try:
+        cfg = np.show_config(mode="dicts")
+        blas = cfg.get("Build Dependencies", {}).get("blas", {})
+        return {k: blas.get(k) for k in ("name", "version", "openblas configuration") if k in blas}
+    except Exception:  # pragma: no cover - numpy-version dependent
+        return {}
+
+
+def _loadavg(all_three: bool = False):
+    """The 1-minute load average (or all three), None where unavailable."""
+    try:
+        la = os.getloadavg()
+    except (AttributeError, OSError):  # pragma: no cover - platform dependent
+        return None
+    return [round(x, 2) for x in la] if all_three else round(la[0], 2)
+
+
+def _machine() -> dict:
+    versions = {"python": sys.version.split()[0], "implementation": platform.python_implementation()}
+    for pkg in PACKAGES:
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        affinity = None
+    env = {k: os.environ.get(k) for k in THREAD_ENV}
+    env.update({k: v for k, v in os.environ.items() if k.startswith("OPENBLAS")})
+    cpu = _cpuinfo()
+    return {"cpu_model": cpu.get("model name"), "cpu": cpu, "nproc": os.cpu_count(), "nproc_affinity": affinity,
+            "memory_gb": _meminfo_gb(), "platform": platform.platform(), "versions": versions,
+            "blas": _blas_info(), "thread_env": env, "loadavg_start": _loadavg(all_three=True)}
+
+
+def _probe_parallel(seconds: float) -> dict:
+    """CPU-bound loop alone vs two copies at once: the ceiling of an n_jobs=2 speed-up."""
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(200_000):
+        s += i
+    per_it = (time.perf_counter() - t0) / 200_000
+    iterations = max(100_000, int(seconds / per_it))
+    alone = _run_child("spin", {"start": time.time() + 0.2, "iterations": iterations},
+                       sample_memory=False)["wall_s"]
+    start = time.time() + 0.4
+    code = "import sys; from kinsens.bench import _child; _child(sys.argv[1:])"
+    procs = [subprocess.Popen([sys.executable, "-c", code, "spin", json.dumps({"start": start,
+                                                                               "iterations": iterations})],
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_child_env())
+             for _ in range(2)]
+    pair = []
+    for p in procs:
+        out, _ = p.communicate()
+        pair.append(json.loads([ln for ln in out.splitlines() if ln.startswith(_MARK)][-1][len(_MARK):])["wall_s"])
+    return {"alone_s": alone, "pair_s": pair, "capacity": 2.0 * alone / max(pair)}
+
+
+def _gemm_times(budget_s: float) -> list[float]:
+    """Per-call times (ms) of the gemm shape saltelli_indices issues ((7, 26, 2048) @ (2048, 100))."""
+    rng = np.random.default_rng(0)
+    G = rng.normal(size=(7, 26, 2048))
+    C = rng.integers(0, 3, size=(100, 2048)).astype(float)
+    np.matmul(G, C.T)
+    ts = []
+    t_end = time.perf_counter() + budget_s
+    while (time.perf_counter() < t_end or len(ts) < 5) and len(ts) < 400:
+        t0 = time.perf_counter()
+        np.matmul(G, C.T)
+        ts.append(1e3 * (time.perf_counter() - t0))
+    return ts
+
+
+def _probe_blas(budget_s: float) -> dict:
+    """The bootstrap gemm in this process, and in a child limited to one BLAS thread.
+
+    The child (``OPENBLAS_NUM_THREADS=1`` etc. in *its* environment only) is a
+    diagnostic reference: no benchmark figure is measured with it. A
+    ``stall_ratio`` well above 1 means that multi-threaded BLAS in this process
+    waits for CPUs held by other processes.
+    """
+    here = stats(_gemm_times(budget_s), "ms")
+    one = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    ref = _run_child("gemm", {"budget_s": budget_s}, sample_memory=False, env_extra=one)
+    child = stats(ref["ms"], "ms")
+    return {"in_process": here, "one_thread_child": child, "stall_ratio": here["median"] / child["median"]}
+
+
+# --------------------------------------------------------------------------- #
+# case 1: exact FK throughput
+# --------------------------------------------------------------------------- #
+def _case_fk(s: BenchSettings, spec, ctx) -> dict:
+    mech = ctx.mechanism
+    q = ctx.workspace.q
+    X = _saltelli_samples(ctx, spec, s.fk_samples)
+    P, n = len(q), len(X)
+    n_eval = P * n
+    fk = lambda: mech.perturbed_position("closed-loop", q, X)  # noqa: E731
+    pos, ok = fk()
+    # trigonometric floor: cos and sin of the two perturbed motor angles, alone
+    p11 = q[:, 0, None] + X[None, :, 4]
+    p12 = q[:, 2, None] + X[None, :, 10]
+    trig = lambda: (np.cos(p11), np.sin(p11), np.cos(p12), np.sin(p12))  # noqa: E731
+
+    nominal = [tuple(map(float, row)) for row in mech._chain]
+    side = mech._nominal_side(q)
+    Xp = X[: s.fk_python_rows]
+    Xf = X[: s.fk_fsolve_rows]
+    C0 = mech.forward(q)
+    py = lambda: _python_loop(nominal, q, side, Xp)  # noqa: E731
+    fs = lambda: _fsolve_loop(nominal, q, side, C0, Xf)  # noqa: E731
+    py_pos = py()
+    fs_pos, ier = fs()
+    py_diff = float(np.nanmax(np.abs(py_pos - pos[:, :, : len(Xp)])))
+
+    # interleaved repeats, so that every timing sees the same background load
+    t_fk, t_trig, t_py, t_fs = [], [], [], []
+    for r in range(s.repeats):
+        t_fk += _repeat(fk, 1)
+        t_trig += _repeat(trig, 1)
+        if r < 3:
+            t_py += _repeat(py, 1)
+            t_fs += _repeat(fs, 1)
+    conv = ier == 1
+    ref = pos[:, :, : len(Xf)]
+    fs_diff = float(np.abs(fs_pos - ref)[:, conv].max()) if conv.any() else float("nan")
+    fs_diff_all = float(np.abs(fs_pos - ref).max())
+
+    n_py, n_fs = P * len(Xp), P * len(Xf)
+    fig = {
+        "kinsens_fk": _rate(n_eval, t_fk),
+        "trig_floor": _rate(n_eval, t_trig),
+        "pure_python": _rate(n_py, t_py),
+        "fsolve": _rate(n_fs, t_fs),
+        "kinsens_fk_time": stats(t_fk, "s"),
+        "trig_floor_time": stats(t_trig, "s"),
+    }
+    med = {k: fig[k]["median"] for k in ("kinsens_fk", "trig_floor", "pure_python", "fsolve")}
+    res = {
+        "setup": {"poses": P, "machines_per_pose": n, "evaluations": n_eval, "saltelli_N": s.fk_samples,
+                  "python_evaluations": n_py, "fsolve_evaluations": n_fs, "failed_assemblies": int((~ok).sum())},
+        "figures": fig,
+        "ratios": {"vs_fsolve": med["kinsens_fk"] / med["fsolve"],
+                   "vs_python": med["kinsens_fk"] / med["pure_python"],
+                   "vs_trig_floor": med["kinsens_fk"] / med["trig_floor"]},
+        "checks": {"python_max_abs_diff_mm": py_diff, "fsolve_converged": int(conv.sum()),
+                   "fsolve_not_converged": int((~conv).sum()), "fsolve_max_abs_diff_converged_mm": fs_diff,
+                   "fsolve_max_abs_diff_all_mm": fs_diff_all},
+    }
+    if res["ratios"]["vs_trig_floor"] < 0.5:
+        res["profile"] = _profile(fk)
+        res["array_mb"] = n_eval * 8 / 1e6
+    return res
+
+
+# --------------------------------------------------------------------------- #
+# case 2: multi-output Sobol analysis
+# --------------------------------------------------------------------------- #
+def _case_sobol(s: BenchSettings, spec, ctx) -> dict:
+    from SALib.analyze import sobol as salib_sobol
+
+    from .sobol import saltelli_indices
+
+    mech, q = ctx.mechanism, ctx.workspace.q
+    X = _saltelli_samples(ctx, spec, s.sobol_samples)
+    D = int(ctx.tolerances.active.sum())
+    e, ok = mech.error("closed-loop", q, X)
+    norm = np.sqrt(np.einsum("kpn,kpn->pn", e, e))
+    Y = np.ascontiguousarray(np.concatenate([e, norm[None]], axis=0).transpose(1, 0, 2))  # (P, 3, n)
+    del e, norm
+    if not ok.all():  # pragma: no cover - the flagship assembles everywhere
+        Y[~ok.all(axis=1)] = 0.0
+    P, K, n_rows = Y.shape
+    M = P * K
+    R, seed = spec.bootstrap, 7
+    run = lambda: saltelli_indices(Y, D, num_resamples=R, seed=seed)  # noqa: E731
+    est = run()
+
+    prob = ctx.tolerances.salib_problem()
+    picks = [(int(p), int(k)) for p, k in zip(np.linspace(0, P - 1, s.sobol_salib_outputs).round().astype(int),
+                                              np.arange(s.sobol_salib_outputs) % K)]
+    t_k, t_s, d_pt, d_conf = [], [], 0.0, 0.0
+    for rep in range(s.repeats):  # interleaved: kinsens, then SALib, per repeat
+        t_k += _repeat(run, 1)
+        if rep >= 3:
+            continue
+        for p, k in picks:
+            t0 = time.perf_counter()
+            r = salib_sobol.analyze(prob, Y[p, k], calc_second_order=False, num_resamples=R,
+                                    conf_level=spec.conf_level, seed=seed)
+            t_s.append(time.perf_counter() - t0)
+            if rep == 0:
+                d_pt = max(d_pt, float(np.abs(r["S1"] - est.S1[p, k]).max()),
+                           float(np.abs(r["ST"] - est.ST[p, k]).max()))
+                d_conf = max(d_conf, float(np.abs(r["S1_conf"] - est.S1_conf[p, k]).max()),
+                             float(np.abs(r["ST_conf"] - est.ST_conf[p, k]).max()))
+    if not d_pt <= 1e-10:
+        raise AssertionError(f"kinsens' Sobol point estimates differ from SALib's by {d_pt:.3g} (> 1e-10) on the "
+                             f"outputs {picks}.")
+    fig = {
+        "kinsens_total": stats(t_k, "s"),
+        "kinsens_per_output": stats([t / M for t in t_k], "s"),
+        "salib_per_output": stats(t_s, "s"),
+        "salib_extrapolated_total": stats([t * M for t in t_s], "s"),
+    }
+    res = {
+        "setup": {"poses": P, "outputs_per_pose": K, "outputs": M, "D": D, "saltelli_N": s.sobol_samples,
+                  "rows": n_rows, "num_resamples": R, "salib_outputs_timed": picks},
+        "figures": fig,
+        "ratios": {"vs_salib": fig["salib_per_output"]["median"] / fig["kinsens_per_output"]["median"]},
+        "checks": {"point_estimates_max_abs_diff": d_pt, "conf_max_abs_diff_same_seed": d_conf,
+                   "point_estimates_equal_1e-10": bool(d_pt <= 1e-10)},
+    }
+    if res["ratios"]["vs_salib"] < 20.0:
+        res["profile"] = _profile(run)
+    return res
+
+
+# --------------------------------------------------------------------------- #
+# case 3: whole study vs the plain SALib pipeline
+# --------------------------------------------------------------------------- #
+def _case_study(s: BenchSettings, spec, study_path: Path) -> dict:
+    runs = [_run_child("study", {"study": str(study_path), "samples": s.study_samples, "quick": s.study_quick})
+            for _ in range(s.study_repeats)]
+    from .runner import mc_config, prepare
+
+    ctx = prepare(spec)
+    P_all = ctx.workspace.n_poses
+    poses = sorted(set(np.linspace(0, P_all - 1, s.baseline_poses).round().astype(int).tolist()))
+    cfg = mc_config(spec, samples=s.study_samples, quick=s.study_quick)
+    base = _run_child("salib", {"study": str(study_path), "poses": poses, "samples": cfg.samples,
+                                "bootstrap": cfg.bootstrap})
+    scale = P_all / len(poses)
+    models = [m for m in ("closed-loop", "chain-sum") if m in base]
+    measured = sum(base[m]["sample_s"] + base[m]["evaluate_s"] + base[m]["analyse_s"] for m in models)
+    extrap = sum(base[m]["sample_s"] + scale * (base[m]["evaluate_s"] + base[m]["analyse_s"]) for m in models)
+    t_k = [r["wall_s"] for r in runs]
+    mem_k = [_peak_gb(r) for r in runs]
+    fig = {
+        "kinsens_study": stats(t_k, "s"),
+        "kinsens_study_process": stats([r["process_wall_s"] for r in runs], "s"),
+        "kinsens_peak_rss": stats(mem_k, "GB"),
+        "kinsens_peak_tree_pss": stats([r.get("tree_pss_kb", float("nan")) / 1024**2 for r in runs], "GB"),
+        "kinsens_peak_process_rss": stats([r.get("process_peak_kb", float("nan")) / 1024**2 for r in runs], "GB"),
+        "salib_measured_subset": stats([measured], "s"),
+        "salib_extrapolated": stats([extrap], "s"),
+        "salib_peak_rss_subset": stats([_peak_gb(base)], "GB"),
+    }
+    for stage in runs[0].get("stages_s", {}):
+        fig[f"kinsens_stage{stage if stage.startswith('_') else '_' + stage}"] = stats(
+            [r["stages_s"][stage] for r in runs], "s")
+    for m in models:
+        for part in ("sample_s", "evaluate_s", "analyse_s"):
+            v = base[m][part] * (scale if part != "sample_s" else 1.0)
+            fig[f"salib_{m}_{part[:-2]}_extrapolated"] = stats([v], "s")
+    res = {
+        "setup": {"study": str(study_path), "samples": cfg.samples, "bootstrap": cfg.bootstrap,
+                  "quick": s.study_quick, "models": models, "poses": P_all, "baseline_poses": len(poses),
+                  "baseline_pose_index": poses, "baseline_rows": base.get("n_rows"),
+                  "kinsens_n_jobs": cfg.n_jobs, "kinsens_methods": list(spec.methods)},
+        "figures": fig,
+        "ratios": {"vs_salib": extrap / fig["kinsens_study"]["median"],
+                   "memory_salib_subset_over_kinsens": fig["salib_peak_rss_subset"]["median"]
+                   / fig["kinsens_peak_rss"]["median"]},
+        "values": {"flagship_s": fig["kinsens_study"]["median"]},
+    }
+    if res["ratios"]["vs_salib"] < 20.0 and not s.quick:
+        pr = _run_child("study", {"study": str(study_path), "samples": s.study_samples, "quick": s.study_quick,
+                                  "profile": True}, sample_memory=False)
+        res["profile"] = pr["profile"]
+        res["profile_kinsens"] = pr["profile_kinsens"]
+        res["profile_wall_s"] = pr["wall_s"]
+    return res
+
+
+# --------------------------------------------------------------------------- #
+# case 4: scaling
+# --------------------------------------------------------------------------- #
+def _case_scaling(s: BenchSettings, spec, ctx) -> dict:
+    from .montecarlo import run_monte_carlo
+    from .runner import mc_config
+
+    mech, ws, tol = ctx.mechanism, ctx.workspace, ctx.tolerances
+    P = ws.n_poses
+    D = int(tol.active.sum())
+
+    def run(n, n_jobs, chunk=None):
+        cfg = mc_config(spec, samples=n, n_jobs=n_jobs, backend="loky")
+        if chunk is not None:
+            from dataclasses import replace
+
+            cfg = replace(cfg, chunk_poses=chunk)
+        return lambda: run_monte_carlo(mech, "closed-loop", ws.q, tol, ["sobol"], cfg, spec.seed,
+                                       labels=ws.labels, points=ws.points)
+
+    n_big = s.scaling_samples[-1]
+    rows = n_big * (D + 2)
+    default_chunk = max(1, int(2**21 // rows))
+    n_chunks = math.ceil(P / default_chunk)
+    even_chunk = math.ceil(P / 8)
+
+    run(s.scaling_samples[0], 2, even_chunk)()  # warm-up: start both loky workers, import everything
+    reps = s.speedup_repeats
+    t1, t2e = {}, {}
+    for n in s.scaling_samples:  # interleaved: n_jobs=1, then n_jobs=2 with 8 chunks, per repeat
+        t1[n], t2e[n] = [], []
+        for _ in range(reps):
+            t1[n] += _repeat(run(n, 1), 1)
+            t2e[n] += _repeat(run(n, 2, even_chunk), 1)
+    t2 = _repeat(run(n_big, 2), reps)  # default chunking
+    work = [n * P for n in s.scaling_samples]
+    slope = loglog_slope(work, [float(np.median(t1[n])) for n in s.scaling_samples])
+    fig = {f"n_jobs1_N{n}": stats(t1[n], "s") for n in s.scaling_samples}
+    fig.update({f"n_jobs2_8chunks_N{n}": stats(t2e[n], "s") for n in s.scaling_samples})
+    fig[f"n_jobs2_default_chunks_N{n_big}"] = stats(t2, "s")
+    res = {
+        "setup": {"poses": P, "samples": list(s.scaling_samples), "work_range": work[-1] / work[0],
+                  "speedup_N": n_big, "default_chunk_poses": default_chunk, "default_chunks": n_chunks,
+                  "even_chunk_poses": even_chunk, "bootstrap": spec.bootstrap, "repeats": reps},
+        "figures": fig,
+        "ratios": {"speedup": float(np.median(t1[n_big]) / np.median(t2)),
+                   "speedup_8chunks": float(np.median(t1[n_big]) / np.median(t2e[n_big])),
+                   "speedup_best_of_repeats": float(min(t1[n_big]) / min(t2))},
+        "values": {"slope": slope,
+                   "slope_best_of_repeats": loglog_slope(work, [min(t1[n]) for n in s.scaling_samples]),
+                   "slope_n_jobs2_8chunks": loglog_slope(work, [float(np.median(t2e[n]))
+                                                                for n in s.scaling_samples])},
+    }
+    if not 0.9 <= slope <= 1.1:
+        res["profile_small"] = _profile(run(s.scaling_samples[0], 1))
+        res["profile_large"] = _profile(run(n_big, 1))
+    if res["ratios"]["speedup"] < 1.6:
+        # Amdahl: the part of the n_jobs=1 run outside the per-chunk tasks stays serial in the parent
+        pr = cProfile.Profile()
+        fn = run(n_big, 1)
+        t0 = time.perf_counter()
+        pr.enable()
+        fn()
+        pr.disable()
+        total = time.perf_counter() - t0
+        rows = _profile_rows(pr, 10, by="cumtime_s", only=f"kinsens{os.sep}")
+        chunk = sum(r["cumtime_s"] for r in rows if r["function"].endswith("(_chunk_task)"))
+        sample = sum(r["cumtime_s"] for r in rows if r["function"].endswith("(sample_methods)"))
+        serial = max(0.0, 1.0 - chunk / total)
+        res["profile_kinsens"] = rows
+        res["values"].update({"serial_fraction": serial, "sampling_fraction": sample / total,
+                              "amdahl_bound_2_workers": 1.0 / (serial + (1.0 - serial) / 2.0)})
+    return res
+
+
+# --------------------------------------------------------------------------- #
+# case 5: memory
+# --------------------------------------------------------------------------- #
+def _case_memory(s: BenchSettings, spec, study_path: Path) -> dict:
+    r = _run_child("memory", {"study": str(study_path), "samples": s.memory_samples,
+                              "grid": list(s.memory_grid)})
+    nan = float("nan")
+    fig = {
+        "peak_rss": stats([_peak_gb(r)], "GB"),
+        "peak_tree_rss_sampled": stats([r.get("tree_rss_kb", nan) / 1024**2], "GB"),
+        "peak_tree_pss_sampled": stats([r.get("tree_pss_kb", nan) / 1024**2], "GB"),
+        "peak_process_rss": stats([r.get("process_peak_kb", nan) / 1024**2], "GB"),
+        "peak_main_process_rss": stats([r.get("self_hwm_kb", nan) / 1024**2], "GB"),
+        "sum_of_process_peaks": stats([r.get("sum_process_peaks_kb", nan) / 1024**2], "GB"),
+        "wall": stats([r["wall_s"]], "s"),
+    }
+    return {
+        "setup": {"samples": s.memory_samples, "grid": list(s.memory_grid), "poses": r["n_poses"],
+                  "rows": r["n_rows"], "bootstrap": r["bootstrap"], "n_jobs": r["n_jobs"],
+                  "max_processes": r.get("tree_max_processes")},
+        "figures": fig,
+        "values": {"peak_gb": fig["peak_rss"]["median"]},
+    }
+
+
+# --------------------------------------------------------------------------- #
+# targets, report
+# --------------------------------------------------------------------------- #
+def _targets(cases: dict) -> list[dict]:
+    out = []
+    for case, key, label, op, thr, unit in TARGETS:
+        c = cases[case]
+        v = c.get("ratios", {}).get(key, c.get("values", {}).get(key))
+        if op == ">=":
+            met = v >= thr
+        elif op == "<":
+            met = v < thr
+        else:
+            met = thr[0] <= v <= thr[1]
+        if case == "memory":
+            st = c["setup"]
+            label = f"peak RSS, N = 2^{int(math.log2(st['samples']))} x {st['poses']} poses (process tree)"
+        out.append({"case": case, "key": key, "label": label, "value": float(v), "op": op,
+                    "threshold": list(thr) if isinstance(thr, tuple) else thr, "unit": unit, "met": bool(met)})
+    return out
+
+
+def _g(v, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return f"{v:,}"
+    av = abs(v)
+    if av >= 1e5 or (0 < av < 1e-3):
+        return f"{v:.{digits}g}"
+    return f"{v:.{digits}g}" if av < 100 else f"{v:,.0f}"
+
+
+def _fig_table(figs: dict) -> list[str]:
+    lines = ["| figure | median | min | max | unit | n |", "|---|---|---|---|---|---|"]
+    for k, f in figs.items():
+        lines.append(f"| {k} | {_g(f['median'])} | {_g(f['min'])} | {_g(f['max'])} | {f['unit']} | {f['n']} |")
+    return lines
+
+
+def _profile_table(rows: list[dict], title: str, by: str = "own") -> list[str]:
+    lines = [f"{title} (cProfile, top functions by {by} time):", "",
+             "| function | calls | own time [s] | share | cumulative [s] |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| `{r['function']}` | {r['ncalls']} | {r['tottime_s']:.3f} | {100 * r['share']:.0f} % | "
+                     f"{r['cumtime_s']:.3f} |")
+    return lines + [""]
+
+
+def _target_text(t: dict) -> str:
+    thr = t["threshold"]
+    if t["op"] == "in":
+        return f"{thr[0]:g} – {thr[1]:g}"
+    unit = {"x": "×", "fraction": "", "": ""}.get(t["unit"], " " + t["unit"])
+    if t["unit"] == "fraction":
+        return f"{t['op']} {100 * thr:.0f} %"
+    return f"{t['op']} {thr:g}{unit}"
+
+
+def _value_text(t: dict) -> str:
+    v = t["value"]
+    if t["unit"] == "fraction":
+        return f"{100 * v:.0f} %"
+    if t["unit"] == "x":
+        return f"{_g(v)}×"
+    if t["unit"]:
+        return f"{_g(v)} {t['unit']}"
+    return _g(v)
+
+
+def _notes(report: dict) -> dict:
+    """Plain-language notes per case (with the numbers of this run)."""
+    c = report["cases"]
+    probes = report["probes"]
+    cap = probes["parallel"]["capacity"]
+    t = {x["key"] + "@" + x["case"]: x for x in report["targets"]}
+    notes = {k: [] for k in c}
+    bj = probes["blas"]["in_process"]
+    b1 = probes["blas"]["one_thread_child"]
+    stall = probes["blas"]["stall_ratio"]
+    blas_txt = (f"BLAS probe in this run: the bootstrap gemm takes {_g(bj['median'])} ms per call here "
+                f"(max {_g(bj['max'])} ms) against {_g(b1['median'])} ms in a one-thread child, a stall ratio of "
+                f"{stall:.1f}×")
+
+    fk = c["fk"]
+    ck = fk["checks"]
+    notes["fk"].append(
+        f"All rates are evaluations (one perturbed machine at one pose) per second. The pure-Python loop agrees "
+        f"with the kernel to {_g(ck['python_max_abs_diff_mm'])} mm. fsolve (no Jacobian, started from the "
+        f"nominal point) converged in {ck['fsolve_converged']} of "
+        f"{ck['fsolve_converged'] + ck['fsolve_not_converged']} evaluations (max deviation "
+        f"{_g(ck['fsolve_max_abs_diff_converged_mm'])} mm where converged, "
+        f"{_g(ck['fsolve_max_abs_diff_all_mm'])} mm overall).")
+    if not t["vs_trig_floor@fk"]["met"]:
+        f = fk["figures"]
+        trig_share = f["trig_floor_time"]["median"] / f["kinsens_fk_time"]["median"]
+        notes["fk"].append(
+            f"**Trigonometric floor missed** ({_value_text(t['vs_trig_floor@fk'])} < 50 %): the four sin/cos "
+            f"passes are {100 * trig_share:.0f} % of the kernel's time; the rest is about 30 element-wise "
+            f"numpy passes (each a separate loop over a cache-sized block, with its own call overhead) between "
+            f"the trigonometric calls. The profile shows the time inside `_closed_loop_position` (numpy ufuncs "
+            f"are not profiled separately). Fusing those passes would need a compiled kernel (e.g. numba).")
+
+    so = c["sobol"]
+    notes["sobol"].append(
+        f"SALib's `sobol.analyze` timed on {len(so['setup']['salib_outputs_timed'])} outputs and extrapolated "
+        f"per output; kinsens analyses all {so['setup']['outputs']} outputs in one call. Same samples, same "
+        f"num_resamples ({so['setup']['num_resamples']}), same seed: point estimates agree to "
+        f"{_g(so['checks']['point_estimates_max_abs_diff'])} (asserted ≤ 1e-10), half-widths to "
+        f"{_g(so['checks']['conf_max_abs_diff_same_seed'])}.")
+    k_tot = so["figures"]["kinsens_total"]
+    if stall > 2 or k_tot["max"] > 3 * k_tot["min"] or not t["vs_salib@sobol"]["met"]:
+        notes["sobol"].append(
+            ("**Target missed** " + f"({_value_text(t['vs_salib@sobol'])} < 20×). " if not t["vs_salib@sobol"]["met"]
+             else "") +
+            f"kinsens' bootstrap is one BLAS gemm per output (inside `saltelli_indices`' own time in the profile), "
+            f"run here in the benchmark process with multi-threaded OpenBLAS, which waits for CPUs when other "
+            f"processes hold them ({blas_txt}; kinsens repeats {_g(k_tot['min'])} – {_g(k_tot['max'])} s). SALib's "
+            f"bootstrap uses no BLAS. The loky workers of a study run with one BLAS thread each and are not "
+            f"affected.")
+
+    st = c["study"]
+    se = st["setup"]
+    notes["study"].append(
+        f"kinsens: `run_study` on `{Path(se['study']).name}` in a subprocess (N = {se['samples']}"
+        f"{', quick' if se['quick'] else ''}, n_jobs = {se['kinsens_n_jobs']}, methods "
+        f"{', '.join(se['kinsens_methods'])}, both models, deterministic indices, design review, figures); "
+        f"time measured inside the child around `run_study`. Baseline: SALib `ProblemSpec` "
+        f"(sample_sobol, per-sample pure-Python FK loop, analyze_sobol per output), {', '.join(se['models'])}, "
+        f"sobol only, single process. **The baseline is extrapolated**: it ran on {se['baseline_poses']} of "
+        f"{se['poses']} poses; its evaluate and analyse times are scaled linearly by "
+        f"{se['poses']}/{se['baseline_poses']}, its sampling is counted once. Its peak memory is the measured "
+        f"value on the {se['baseline_poses']}-pose subset (not extrapolated). Peak memory (peak_rss) is the "
+        f"larger of the summed RSS of the process tree (the study's loky workers included, sampled every "
+        f"50 ms) and the largest single-process peak (`VmHWM`).")
+    stages = {k[len("kinsens_stage_"):]: f["median"] for k, f in st["figures"].items()
+              if k.startswith("kinsens_stage_")}
+    if not t["vs_salib@study"]["met"]:
+        split = ", ".join(f"{k.strip('_')} {_g(v)} s" for k, v in stages.items())
+        notes["study"].append(
+            f"**Target missed** ({_value_text(t['vs_salib@study'])} < 20×). Where the study's time goes "
+            f"(stage wall times, medians): {split}; the baseline does only the Sobol Monte-Carlo job, without "
+            f"the deterministic indices, the Monte-Carlo design review, Morris, the convergence study and the "
+            f"figures. " + ("In the quick suite (N = 256) these fixed costs dominate; the target is meant for "
+                            "the full N." if report["settings"]["quick"] else "")
+            + (" In the profile, `time.sleep` is the parent waiting for its loky workers (the Monte-Carlo "
+               "stage); the rest of the parent's time is mostly matplotlib (write_outputs draws the figures)."
+               if "profile" in st else ""))
+
+    sc = c["scaling"]
+    ss = sc["setup"]
+    notes["scaling"].append(
+        f"Monte-Carlo stage only (`run_monte_carlo`, sobol, closed-loop, bootstrap {ss['bootstrap']}, "
+        f"{ss['poses']} poses, N = {', '.join(map(str, ss['samples']))}: a {ss['work_range']:g}× range of "
+        f"N × poses), {ss['repeats']} interleaved repeats per size. The slope target uses the n_jobs = 1 "
+        f"medians (best of repeats: {_g(sc['values']['slope_best_of_repeats'])}; n_jobs = 2 with 8 chunks: "
+        f"{_g(sc['values']['slope_n_jobs2_8chunks'])}). The speed-up is measured at N = {ss['speedup_N']}, "
+        f"where the default chunking gives {ss['default_chunks']} chunk(s) of {ss['default_chunk_poses']} "
+        f"poses; with 8 chunks of {ss['even_chunk_poses']} poses it is {_g(sc['ratios']['speedup_8chunks'])}×, "
+        f"best of repeats (default chunks) {_g(sc['ratios']['speedup_best_of_repeats'])}×.")
+    sp = sc["ratios"]["speedup"]
+    if sp > max(2.0, 1.1 * cap):
+        notes["scaling"].append(
+            f"**Read the speed-up with care**: {_g(sp)}× is more than two workers can deliver (2× ideal; the "
+            f"parallel-capacity probe measured {cap:.2f}× in this run). The n_jobs = 1 time is inflated: it runs "
+            f"in this process, whose multi-threaded OpenBLAS gemm stalls under load (see the n_jobs = 1 spread), "
+            f"while loky workers use one BLAS thread each. This ratio does not show parallel efficiency.")
+    if not t["speedup@scaling"]["met"]:
+        why = [f"**Speed-up target missed** ({_value_text(t['speedup@scaling'])} < 1.6×)."]
+        v = sc["values"]
+        if "amdahl_bound_2_workers" in v:
+            why.append(f"Profile of the n_jobs = 1 run (below): {100 * v['serial_fraction']:.0f} % of its time is "
+                       f"outside the per-chunk tasks and stays serial in the parent with any n_jobs "
+                       f"({100 * v['sampling_fraction']:.0f} % is the Saltelli sampling, `sample_methods`), which "
+                       f"caps two workers at {v['amdahl_bound_2_workers']:.2f}× (Amdahl). Besides, the n_jobs = 1 "
+                       f"reference runs its bootstrap gemm with multi-threaded BLAS on both CPUs (stall ratio "
+                       f"{stall:.1f}×: below 1 means the in-process gemm was faster than one thread).")
+        if cap < 1.6:
+            why.append(f"The machine caps it: a CPU-bound loop run as two processes at once gets {cap:.2f}× "
+                       f"the throughput of one (probe), so no n_jobs = 2 run can reach 1.6× here.")
+        if ss["default_chunks"] % 2:
+            why.append(f"The default chunking gives {ss['default_chunks']} chunk(s) for 2 workers, so one "
+                       f"worker idles for part of the run.")
+        notes["scaling"].append(" ".join(why))
+    if not t["slope@scaling"]["met"]:
+        f = sc["figures"]
+        spread = max(f[f"n_jobs1_N{n}"]["max"] / f[f"n_jobs1_N{n}"]["min"] for n in ss["samples"])
+        best = sc["values"]["slope_best_of_repeats"]
+        msg = [f"**Slope target missed** ({_g(sc['values']['slope'])})."]
+        if 0.9 <= best <= 1.1:
+            msg.append(f"The best-of-repeats slope ({_g(best)}) is within the target: the miss is timing noise, "
+                       f"not the algorithm (n_jobs = 1 repeats differ by up to {spread:.1f}× at one size).")
+        else:
+            msg.append(f"n_jobs = 1 repeats differ by up to {spread:.1f}× at one size.")
+        msg.append(f"With n_jobs = 1 the whole analysis runs in this process, where the bootstrap gemm of "
+                   f"`saltelli_indices` (inside its own time in the profiles below) uses multi-threaded "
+                   f"OpenBLAS, which stalls when other processes hold the CPUs ({blas_txt}); at small N the "
+                   f"fixed costs (sampling, Jacobian, aggregation) weigh more and flatten the curve.")
+        notes["scaling"].append(" ".join(msg))
+
+    me = c["memory"]
+    notes["memory"].append(
+        f"`run_monte_carlo` (closed-loop, sobol, bootstrap {me['setup']['bootstrap']}, n_jobs = "
+        f"{me['setup']['n_jobs']}) with N = {me['setup']['samples']} ({me['setup']['rows']:,} machines per pose) "
+        f"on a {me['setup']['grid'][0]}×{me['setup']['grid'][1]} grid ({me['setup']['poses']} poses), in a "
+        f"subprocess. peak_rss (the target figure) is the larger of the sampled tree RSS and the largest "
+        f"single-process peak: peak_tree_rss_sampled is the largest sum of RSS over the process and its "
+        f"workers, sampled every 50 ms (shared pages counted once per process, so it overstates the total, "
+        f"while a spike shorter than the sampling interval can be missed); PSS shares the shared pages out; "
+        f"peak_process_rss is the largest `VmHWM` of any process of the tree (exact peak RSS of one process "
+        f"since its exec), peak_main_process_rss that of the process running `run_monte_carlo`; "
+        f"sum_of_process_peaks adds the per-process peaks (an upper bound: the peaks need not coincide).")
+    return notes
+
+
+def _markdown(report: dict) -> str:
+    m, c = report["machine"], report["cases"]
+    v = m["versions"]
+    notes = _notes(report)
+    env = ", ".join(f"{k}={'unset' if val is None else val}" for k, val in m["thread_env"].items())
+    blas = m["blas"]
+    L = [f"# kinsens benchmark ({'quick' if report['settings']['quick'] else 'full'})", "",
+         f"Run {report['started']}, total wall time {report['wall_time_s']:.0f} s. Every target is a ratio "
+         f"against a baseline measured in the same run; figures are median / min / max over repeats.", "",
+         "## Machine", "",
+         f"* CPU: {m['cpu_model']} (family {m['cpu'].get('cpu family')}, model {m['cpu'].get('model')}), "
+         f"nproc {m['nproc']} (affinity {m['nproc_affinity']}), memory {_g(m['memory_gb'])} GB",
+         f"* {m['platform']}; Python {v['python']}; "
+         + ", ".join(f"{k} {v[k]}" for k in PACKAGES if v.get(k)),
+         f"* BLAS: {blas.get('name')} {blas.get('version', '')}".rstrip(),
+         f"* thread environment (recorded, not changed): {env}",
+         f"* probes: parallel capacity {report['probes']['parallel']['capacity']:.2f}× for 2 processes (a "
+         f"CPU-bound loop alone vs two copies at once); bootstrap gemm per call median "
+         f"{_g(report['probes']['blas']['in_process']['median'])} ms in this process (max "
+         f"{_g(report['probes']['blas']['in_process']['max'])} ms) vs "
+         f"{_g(report['probes']['blas']['one_thread_child']['median'])} ms in a one-BLAS-thread child "
+         f"(diagnostic only): stall ratio {report['probes']['blas']['stall_ratio']:.1f}×",
+         f"* load average (1, 5, 15 min) at start {m.get('loadavg_start')}, at end {m.get('loadavg_end')} "
+         f"(other processes competing for the {m['nproc']} CPUs inflate times and the spread of repeats)", "",
+         "## Targets", "", "| case | figure | measured | target | met |", "|---|---|---|---|---|"]
+    for t in report["targets"]:
+        L.append(f"| {t['case']} | {t['label']} | {_value_text(t)} | {_target_text(t)} | "
+                 f"{'yes' if t['met'] else '**no**'} |")
+    L.append("")
+    titles = {"fk": "1. Exact FK throughput (PAR2 closed-loop)", "sobol": "2. Multi-output Sobol analysis",
+              "study": "3. Whole flagship study vs the plain SALib pipeline",
+              "scaling": "4. Scaling of the Monte-Carlo stage", "memory": "5. Memory"}
+    for key, title in titles.items():
+        case = c[key]
+        L += [f"## {title}", ""]
+        setup = ", ".join(f"{k} = {val}" for k, val in case["setup"].items())
+        la = case.get("loadavg_1min", {})
+        L += [f"Setup: {setup}.", "",
+              f"Case wall time {case['case_wall_s']:.1f} s; 1-minute load average {la.get('start')} at its start, "
+              f"{la.get('end')} at its end.", ""]
+        L += _fig_table(case["figures"]) + [""]
+        extra = {**case.get("ratios", {}), **case.get("values", {})}
+        if extra:
+            L.append("Derived: " + ", ".join(f"{k} = {_g(val)}" for k, val in extra.items()) + ".")
+            L.append("")
+        for n in notes[key]:
+            L += [n, ""]
+        for pk, ptitle in (("profile", "Profile"), ("profile_small", "Profile at the smallest N"),
+                           ("profile_large", "Profile at the largest N")):
+            if pk in case:
+                L += _profile_table(case[pk], ptitle)
+        if "profile_kinsens" in case:
+            L += _profile_table(case["profile_kinsens"], "kinsens functions", by="cumulative")
+    return "\n".join(L) + "\n"
+
+
+# --------------------------------------------------------------------------- #
+# entry point
+# --------------------------------------------------------------------------- #
+def main_bench(quick: bool = False, out: Path = Path("reports/bench"), quiet: bool = False) -> Path:
+    """Run the benchmark suite and write ``bench.json`` and ``bench.md``.
+
+    Parameters
+    ----------
+    quick : bool, default False
+        The reduced suite (under 2 minutes; smaller N, fewer repeats, the
+        memory case at N = 2^10 x 100 poses). Its figures are for smoke
+        testing, not for the targets.
+    out : Path, default ``reports/bench``
+        Output folder (created if needed; the two files are overwritten).
+    quiet : bool, default False
+        No progress lines on stderr.
+
+    Returns
+    -------
+    Path
+        The output folder.
+
+    Raises
+    ------
+    AssertionError
+        If kinsens' Sobol point estimates differ from SALib's by more than
+        1e-10 (a correctness failure, not a speed one).
+    FileNotFoundError
+        If ``studies/par2_paper.toml`` cannot be found.
+    """
+    t_start = time.perf_counter()
+    out = Path(out)
+    s = bench_settings(bool(quick))
+    study_path = _find_study()
+    spec, ctx = _flagship(study_path)
+    report = {"kinsens_bench": 1, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "settings": asdict(s),
+              "machine": _machine(), "probes": {}, "cases": {}}
+    _log(quiet, "probes")
+    report["probes"]["parallel"] = _probe_parallel(s.probe_seconds)
+    report["probes"]["blas"] = _probe_blas(0.5 if s.quick else 1.5)
+    steps = (("fk", "1/5 exact FK throughput", lambda: _case_fk(s, spec, ctx)),
+             ("sobol", "2/5 multi-output Sobol", lambda: _case_sobol(s, spec, ctx)),
+             ("study", "3/5 flagship study vs SALib pipeline", lambda: _case_study(s, spec, study_path)),
+             ("scaling", "4/5 scaling", lambda: _case_scaling(s, spec, ctx)),
+             ("memory", "5/5 memory", lambda: _case_memory(s, spec, study_path)))
+    for key, label, fn in steps:
+        t0 = time.perf_counter()
+        _log(quiet, f"{label} ...")
+        load0 = _loadavg()
+        report["cases"][key] = fn()
+        report["cases"][key]["case_wall_s"] = time.perf_counter() - t0
+        report["cases"][key]["loadavg_1min"] = {"start": load0, "end": _loadavg()}
+        _log(quiet, f"{label} done in {time.perf_counter() - t0:.1f} s")
+    report["targets"] = _targets(report["cases"])
+    report["machine"]["loadavg_end"] = _loadavg(all_three=True)
+    report["wall_time_s"] = time.perf_counter() - t_start
+    report["notes"] = _notes(report)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(report, indent=2, default=_json_default))
+    (out / "bench.md").write_text(_markdown(report))
+    _log(quiet, f"wrote {out / 'bench.md'} ({report['wall_time_s']:.0f} s)")
+    return out
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

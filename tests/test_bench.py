@@ -1,0 +1,62 @@
+"""The benchmark suite: it runs, every case produces finite figures (no speed checks)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from kinsens import bench
+
+CASES = ("fk", "sobol", "study", "scaling", "memory")
+
+
+def _finite_figures(case):
+    for name, f in case["figures"].items():
+        for key in ("median", "min", "max"):
+            if ("pss" in name or "sampled" in name) and math.isnan(f[key]):  # these need Linux /proc
+                continue
+            assert math.isfinite(f[key]), (name, key, f[key])
+        assert f["min"] <= f["median"] <= f["max"]
+        assert f["n"] >= 1
+
+
+def test_scalar_baselines_match_the_kernel(par2, ref_points):
+    q = par2.inverse(ref_points)
+    rng = np.random.default_rng(3)
+    dp = rng.uniform(-1, 1, (40, 12)) * np.tile([0.1] * 4 + [np.radians(0.1)] * 2, 2)
+    nominal = [tuple(map(float, r)) for r in par2._chain]
+    pos, _ = par2.perturbed_position("closed-loop", q, dp)
+    py = bench._python_loop(nominal, q, par2._nominal_side(q), dp)
+    np.testing.assert_allclose(py, pos, rtol=0, atol=1e-9)
+    e, _ = par2.error("chain-sum", q, dp)
+    cs = np.array([[bench.fk_chain_sum_scalar(nominal, qq, d) for d in dp.tolist()] for qq in q.tolist()])
+    np.testing.assert_allclose(cs.transpose(2, 0, 1), e, rtol=0, atol=1e-9)
+
+
+def test_scalar_closed_loop_flags_non_assembly():
+    x, z = bench.fk_closed_loop_scalar(400, 10, 150, 25, 5.5, 400, 10, 150, 25, 5.5, 1.0)
+    assert math.isnan(x) and math.isnan(z)
+
+
+def test_stats_and_slope():
+    s = bench.stats([3.0, 1.0, 2.0], "s")
+    assert s == {"median": 2.0, "min": 1.0, "max": 3.0, "n": 3, "unit": "s"}
+    assert bench.loglog_slope([1, 2, 4, 8], [3, 6, 12, 24]) == pytest.approx(1.0)
+
+
+def test_quick_bench_runs_every_case(tmp_path):
+    out = bench.main_bench(quick=True, out=tmp_path / "bench", quiet=True)
+    assert out == tmp_path / "bench"
+    report = json.loads((out / "bench.json").read_text())
+    md = (out / "bench.md").read_text()
+    assert set(CASES) <= set(report["cases"])
+    for key in CASES:
+        _finite_figures(report["cases"][key])
+    assert len(report["targets"]) == len(bench.TARGETS)
+    for t in report["targets"]:
+        assert math.isfinite(t["value"]) and isinstance(t["met"], bool)
+    m = report["machine"]
+    assert m["nproc"] >= 1 and "numpy" in m["versions"] and "OPENBLAS_NUM_THREADS" in m["thread_env"]
+    assert report["cases"]["sobol"]["checks"]["point_estimates_equal_1e-10"]
+    assert "extrapolated" in md and "## Targets" in md
