@@ -19,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["EXACT_MODEL", "REFERENCE_METHODS", "decision_sentences", "exact_model", "reference_method"]
+__all__ = ["AGREE_TAU", "EXACT_MODEL", "REFERENCE_METHODS", "decision_sentences", "exact_model", "group_sentences",
+           "reference_method"]
 
 #: the model of the physical machine (preferred for the decision when the study has it)
 EXACT_MODEL = "closed-loop"
@@ -117,6 +118,99 @@ def _zero_sources(indices: pd.DataFrame | None, model: str) -> list[str]:
     z = ((sub["G"].abs() <= 1e-12 * scale) & (sub["VG"].abs() <= 1e-24 * scale ** 2)).groupby(
         sub["source"], sort=False).all()
     return [s for s, v in z.items() if v]
+
+
+#: Kendall tau-b thresholds of "agrees" / "agrees in part" between the paper's G and Sobol ST (docs/theory.md §1)
+AGREE_TAU = (0.7, 0.3)
+
+
+def _kendall(a: np.ndarray, b: np.ndarray) -> float:
+    from kinsens.compare.ranking import _rank_corr
+
+    return _rank_corr(np.asarray(a, dtype=float), np.asarray(b, dtype=float))[0]
+
+
+def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dominant: bool = True) -> list[str]:
+    """Per output group of the exact model: what dominates it, and whether the paper's G agrees with Sobol.
+
+    Parameters
+    ----------
+    frames : dict
+        The study's frames (``gsa``, ``ranking``).
+    groups : sequence of (name, joint, norm)
+        The mechanism's output groups: group name (``position``, ``orientation``),
+        its joint Sobol target (``xz``, ``xyz``, ``rot``) and its norm label
+        (``norm``, ``rot_norm``; the paper's index of the group is ``G_<norm>``).
+    model : str
+        The model the sentences are about (the exact machine).
+    share : float
+        The vital-set share: the dominant sources are the fewest, by decreasing
+        Sobol ST, holding this share of the group's summed ST.
+    dominant : bool
+        Name the dominant sources (False: the agreement only, for a machine with
+        one output group whose dominant sources the answer already names).
+
+    Returns one sentence per output group, empty without Sobol results. The
+    agreement is Kendall's tau-b between ``|G_<norm>|`` and Sobol ST over the
+    sources of one unit group (G of a length and G of an angle are not
+    comparable), "agrees" from :data:`AGREE_TAU`'s first threshold, "agrees in
+    part" from its second.
+    """
+    gsa, ranking = frames.get("gsa"), frames.get("ranking")
+    if gsa is None or ranking is None or not len(gsa):
+        return []
+    out = []
+    for name, joint, norm in groups:
+        sel = gsa[(gsa["model"] == model) & (gsa["method"] == "sobol") & (gsa["index"] == "ST")
+                  & (gsa["aggregation"] == "gamboa") & (gsa["poses"] == "workspace")]
+        target = joint if (sel["output"] == joint).any() else norm
+        rows = sel[sel["output"] == target].set_index("source")
+        st = rows["value"].astype(float)
+        if not len(st) or not np.isfinite(st.to_numpy()).any():
+            continue
+        st = st.fillna(0.0).clip(lower=0.0)
+        conf = rows["conf"].astype(float).fillna(0.0)
+        order = st.sort_values(ascending=False, kind="stable")
+        total = float(order.sum())
+        if total <= 0:
+            continue
+        n_in = int(np.searchsorted(np.cumsum(order.to_numpy()) / total, share - 1e-12) + 1)
+        top = order.head(n_in)
+        what = "position" if name == "position" else "orientation"
+        if not dominant:
+            s = f"Against the Sobol ST of the exact {what} error on the {model} model"
+        elif n_in > 5 or n_in > len(order) / 2:
+            s = (f"On the {model} model no small set dominates the {what} error: {n_in} of {len(order)} sources "
+                 f"hold {100 * float(top.sum()) / total:.0f} % of its summed Sobol ST (target {target}), the "
+                 "largest " + _list(f"{k} ({100 * v / total:.0f} %)" for k, v in order.head(3).items()))
+        else:
+            s = (f"The {what} error on the {model} model is dominated by {_list(top.index)}, holding "
+                 f"{100 * float(top.sum()) / total:.0f} % of its summed Sobol ST (target {target})")
+        g = ranking[(ranking["model"] == model) & (ranking["method"] == f"G_{norm}")]
+        bits = []
+        for unit, sub in g.groupby("group", sort=False):
+            sub = sub[sub["source"].isin(st.index)]
+            if len(sub) < 3:
+                continue
+            tau = _kendall(sub["score"].abs().to_numpy(), st.loc[sub["source"]].to_numpy())
+            if not np.isfinite(tau):
+                continue
+            word = ("agrees" if tau >= AGREE_TAU[0] else "agrees in part" if tau >= AGREE_TAU[1]
+                    else "does not agree")
+            gs = sub.set_index("source")["score"].abs()
+            g_top = list(gs.index[gs >= gs.max() * (1 - 1e-6)])
+            ss, cs = st.loc[gs.index], conf.loc[gs.index]
+            s_top = list(ss.index[ss + cs >= ss.max() - cs[ss.idxmax()]])  # intervals overlapping the largest
+            both = [x for x in g_top if x in s_top]
+            same = (f"both put {_short(sorted(both))} first" if both
+                    else f"G puts {_short(g_top)} first, Sobol {_short(s_top)}")
+            bits.append(f"{word} over the {unit} sources (Kendall τ-b {tau:.2f}; {same})")
+        if bits:
+            s += ("," if not dominant else ";") + f" the paper's index G_{norm} " + "; it ".join(bits)
+        elif not dominant:
+            continue
+        out.append(s + " (gsa.csv, ranking.csv).")
+    return out
 
 
 def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, spec_mm: float | None = None,

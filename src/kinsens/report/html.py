@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kinsens.compare.decision import decision_sentences
+from kinsens.compare.decision import decision_sentences, exact_model, group_sentences
 from kinsens.compare.findings import (
     PAPER_FIG14,
     models_coincide,
@@ -476,6 +476,10 @@ def _decision(ctx) -> list[str]:
                              samples=cfg.samples if (cfg is not None and spec.methods) else None,
                              mc_design_samples=getattr(ctx, "mc_design_samples", None),
                              spec_arcsec=spec.spec_arcsec)
+    mech_groups = ctx.mechanism.output_groups
+    per_group = group_sentences(ctx.frames, [(g.name, g.joint, g.norm) for g in mech_groups],
+                                exact_model(spec.models), share=spec.vital_share, dominant=len(mech_groups) > 1)
+    out = out[:1] + per_group + out[1:]
     cal = _cal_answer(ctx)
     return out + [cal] if cal else out
 
@@ -624,7 +628,17 @@ def _sec_indices(d: _Doc, ctx) -> None:
     d.p("SI<sub>k</sub>(δP<sub>j</sub>) = Se<sub>j</sub> · J[k, j], with Se<sub>j</sub> the column norm over the norm "
         "of the sum of the columns of the source's unit group; G and VG are the workspace mean and variance of SI "
         "(paper eq. 23–24). SI is dimensionless for linear sources and in mm/rad for angular sources, so G is "
-        "compared within each unit group only.")
+        "compared within each unit group only. Se normalises by a <i>signed</i> sum of columns, so it depends on the "
+        "sign convention of every source: flipping the positive direction of one source changes Se, and so SI, G "
+        "and VG, of every source of its unit group — a property of the paper's index, which the Monte-Carlo "
+        "indices do not share (they see only the distribution of the error).")
+    und = f.get("undefined")
+    if und is not None and len(und):
+        for r in und.itertuples():
+            d.p(f"<b>{_e(r.model)}</b>, {_e(r.output_group)} outputs, {_e(r.source_group)} sources: Se is undefined at "
+                f"{int(r.undefined_poses)} of {int(r.poses)} poses ({_e(r.reason)}); there SI is left out and G and "
+                "VG are taken over the remaining poses (undefined.csv). Because the denominator is a signed sum, "
+                "this depends on the sources' sign conventions too.")
     ind = f["indices"]
     for model in dict.fromkeys(ind["model"]):
         sub = ind[(ind["model"] == model) & (ind["direction"] == "norm")]
@@ -1083,6 +1097,12 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
         hit = [s for s in srcs if s in claimed]
         L.append(f"- {model}: {_list(srcs)} have identically zero columns (indices.csv)"
                  + (f" — the claimed vital {_list(hit)} cannot move the end-effector in this model." if hit else "."))
+    und = f.get("undefined")
+    for r in (und.itertuples() if und is not None else []):
+        L.append(f"- {r.model}: Se of the {r.source_group} sources on the {r.output_group} outputs is undefined at "
+                 f"{int(r.undefined_poses)} of {int(r.poses)} poses ({r.reason}); G and VG are taken over the rest "
+                 "(undefined.csv). Se normalises by a signed sum of columns, so this, like SI, G and VG, depends "
+                 "on the sources' sign conventions.")
     tab = _stack_rows(ctx)
     if tab is not None:
         L += ["", "## Tolerance stack (tolerance_stack.csv)", ""]
