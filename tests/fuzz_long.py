@@ -36,6 +36,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ("par2_paper", "par2_normal", "puma560", "vector_chain")
+#: the long run also mutates the spatial machines and the calibration studies
+ALL_STUDIES = STUDIES + ("gough_stewart", "delta", "rpr3", "par2_calibration", "kr16_calibration")
 
 
 # --------------------------------------------------------------------------- #
@@ -118,13 +120,21 @@ def tiny(name: str) -> dict:
     an.update(samples=16, bootstrap=4, trajectories=2)
     t.setdefault("design", {})["mc_samples"] = 16
     if "grid" in t["workspace"] and isinstance(t["workspace"]["grid"], list):
-        t["workspace"]["grid"] = [3, 2]
+        n = len(t["workspace"]["grid"])
+        t["workspace"]["grid"] = [3, 2] if n == 2 else [2] * n
     if "samples" in t["workspace"]:
         t["workspace"]["samples"] = 4
     if "samples" in t.get("points", {}):
         t["points"]["samples"] = 3
     an["convergence"] = False
     t.setdefault("run", {})["n_jobs"] = 1
+    if "file" in t["mechanism"]:  # the study is written elsewhere: keep its URDF reachable
+        t["mechanism"]["file"] = str(ROOT / "studies" / t["mechanism"]["file"])
+    cal = t.get("calibration")
+    if cal is not None:
+        cal["poses"] = 15 if isinstance(cal.get("poses"), int) else cal.get("poses")
+        if "sweep_poses" in cal:
+            cal["sweep_poses"] = [12, 15]
     return t
 
 
@@ -256,11 +266,12 @@ def closed_port() -> int:
         return s.getsockname()[1]
 
 
-def generate(i: int, seed: int = 0, *, dry_run_share: float = 0.8, port: int | None = None):
-    """Case ``i``: (file bytes, extra CLI args, description). Deterministic in (i, seed)."""
+def generate(i: int, seed: int = 0, *, dry_run_share: float = 0.8, port: int | None = None,
+             studies: tuple = STUDIES):
+    """Case ``i``: (file bytes, extra CLI args, description). Deterministic in (i, seed, studies)."""
     rng = random.Random(f"{seed}:{i}")
     port = port or 9
-    name = rng.choice(STUDIES)
+    name = rng.choice(studies)
     t = tiny(name)
     kind = rng.random()
     if kind < 0.08:
@@ -345,10 +356,10 @@ def _estimated_s(study: Path, argv: list[str]) -> float:
     return est.wall_time_s or 0.0
 
 
-def _run_case(i, seed, timeout, share, port, base: Path) -> tuple[str, str]:
+def _run_case(i, seed, timeout, share, port, base: Path, studies: tuple = ALL_STUDIES) -> tuple[str, str]:
     from kinsens.output import is_report
 
-    data, args, what = generate(i, seed, dry_run_share=share, port=port)
+    data, args, what = generate(i, seed, dry_run_share=share, port=port, studies=studies)
     case = base / f"case{i}"
     inputs, root, cache = case / "in", case / "root", case / "cache"
     for d in (inputs, root, cache):
@@ -403,14 +414,20 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds per case")
     ap.add_argument("--dry-run-share", type=float, default=0.5, help="share of cases run with --dry-run")
     ap.add_argument("--show", type=int, default=5, help="cases shown per bad category")
+    ap.add_argument("--studies", default="all", choices=("all", "v01"),
+                    help="mutate every committed study kind (all) or the four of version 0.1 (v01)")
     a = ap.parse_args(argv)
     counts = {k: 0 for k in ("traceback", "timeout", "partial", "messy_error", "clean_error", "accepted")}
     shown: dict = {}
+    times: list = []
     port = closed_port()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="kinsens-fuzz-") as tmp:
         for i in range(a.n):
-            kind, detail = _run_case(i, a.seed, a.timeout, a.dry_run_share, port, Path(tmp))
+            t_case = time.perf_counter()
+            kind, detail = _run_case(i, a.seed, a.timeout, a.dry_run_share, port, Path(tmp),
+                                     ALL_STUDIES if a.studies == "all" else STUDIES)
+            times.append((time.perf_counter() - t_case, i, kind, detail[:160]))
             counts[kind] += 1
             if kind not in ("clean_error", "accepted"):
                 shown.setdefault(kind, [])
@@ -419,7 +436,12 @@ def main(argv=None) -> int:
             shutil.rmtree(Path(tmp) / f"case{i}", ignore_errors=True)
             if (i + 1) % 50 == 0:
                 print(f"[{i + 1}/{a.n}] {json.dumps(counts)} {time.perf_counter() - t0:.0f} s", flush=True)
-    print(json.dumps({"cases": a.n, "seed": a.seed, "wall_s": round(time.perf_counter() - t0, 1), **counts}))
+    wall = sorted(t for t, *_ in times)
+    print(json.dumps({"cases": a.n, "seed": a.seed, "studies": a.studies, "wall_s": round(time.perf_counter() - t0, 1),
+                      "case_s_median": round(wall[len(wall) // 2], 2) if wall else None,
+                      "case_s_max": round(wall[-1], 2) if wall else None, **counts}))
+    for t, i, kind, detail in sorted(times, reverse=True)[:a.show]:
+        print(f"   slowest: case {i} {t:.1f} s {kind}: {detail}")
     for kind, lines in shown.items():
         print(f"-- {kind}")
         for ln in lines:
