@@ -95,3 +95,57 @@ def test_decision_when_no_small_set_dominates():
     # a study without the exact model answers for the model it has
     text = " ".join(decision_sentences(f, ["closed-loop"], CLAIMED, reduce_factor=10))
     assert "whereas on the paper's" not in text
+
+
+def _group_frames(st_pos, st_rot, g_pos, g_rot, conf=0.001):
+    """gsa and ranking frames of a two-group machine with six linear sources."""
+    src = [f"l{i}" for i in range(1, 7)]
+    gsa = pd.DataFrame([("closed-loop", "sobol", target, s, "ST", v, conf, "gamboa", "workspace")
+                        for target, vals in (("xyz", st_pos), ("rot", st_rot)) for s, v in zip(src, vals)],
+                       columns=["model", "method", "output", "source", "index", "value", "conf", "aggregation",
+                                "poses"])
+    ranking = pd.DataFrame([("closed-loop", m, s, "linear", v) for m, vals in (("G_norm", g_pos), ("G_rot_norm", g_rot))
+                            for s, v in zip(src, vals)], columns=["model", "method", "source", "group", "score"])
+    return {"gsa": gsa, "ranking": ranking}
+
+
+GROUPS2 = [("position", "xyz", "norm"), ("orientation", "rot", "rot_norm")]
+
+
+def test_group_sentences_name_each_groups_dominant_sources_and_the_agreement():
+    from scipy import stats
+
+    from kinsens.compare.decision import group_sentences
+
+    st_pos = [0.50, 0.40, 0.05, 0.03, 0.01, 0.01]
+    st_rot = [0.01, 0.01, 0.03, 0.05, 0.40, 0.50]
+    g_pos = [-9.0, 8.0, 3.0, 2.0, 1.5, 1.0]   # signed: |G| ranks as Sobol does
+    g_rot = [6.0, 5.0, 4.0, 3.0, 2.0, 1.0]    # the reverse of Sobol's orientation ranking
+    pos, rot = group_sentences(_group_frames(st_pos, st_rot, g_pos, g_rot), GROUPS2, "closed-loop", share=0.9)
+    assert pos.startswith("The position error on the closed-loop model is dominated by l1 and l2, holding 90 %")
+    assert rot.startswith("The orientation error on the closed-loop model is dominated by l6 and l5, holding 90 %")
+    tau_pos = stats.kendalltau(np.abs(g_pos), st_pos).statistic
+    tau_rot = stats.kendalltau(g_rot, st_rot).statistic
+    assert f"G_norm agrees over the linear sources (Kendall τ-b {tau_pos:.2f}; both put l1 first)" in pos
+    assert f"G_rot_norm does not agree over the linear sources (Kendall τ-b {tau_rot:.2f}; G puts l1 first, " \
+           "Sobol l6)" in rot
+    # one output group: the agreement only (the answer names the dominant sources already)
+    (only,) = group_sentences(_group_frames(st_pos, st_rot, g_pos, g_rot), GROUPS2[:1], "closed-loop",
+                              dominant=False)
+    assert only.startswith("Against the Sobol ST of the exact position error on the closed-loop model, the paper's")
+
+
+def test_group_sentences_ties_and_spread():
+    from kinsens.compare.decision import group_sentences
+
+    flat = [1 / 6] * 6
+    (pos,) = group_sentences(_group_frames(flat, flat, [1.0] * 6, [1.0] * 6), GROUPS2[:1], "closed-loop")
+    assert "no small set dominates the position error: 6 of 6 sources hold 100 %" in pos
+    # a constant G has no rank correlation: no agreement claimed, no NaN printed
+    assert "nan" not in pos and "Kendall" not in pos
+    # tied within the intervals: the overlap of both top sets is named
+    st = [0.30, 0.299, 0.2, 0.1, 0.05, 0.05]
+    (pos,) = group_sentences(_group_frames(st, st, [2.0, 3.0, 1.0, 0.5, 0.2, 0.1], [1.0] * 6, conf=0.01),
+                             GROUPS2[:1], "closed-loop")
+    assert "both put l2 first" in pos
+    assert group_sentences({"gsa": None, "ranking": None}, GROUPS2, "closed-loop") == []
