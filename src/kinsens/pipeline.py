@@ -5,7 +5,8 @@ Stages, in order (each timed in :attr:`StudyResult.timings`): ``prepare``
 (mechanism, workspace, points, tolerances), ``deterministic`` (the paper's
 indices), ``design`` (precision design, deterministic and Monte-Carlo),
 ``monte_carlo`` (global sensitivity through the exact kinematics), ``compare``
-(rankings, agreement, verdict, design review); then, only when writing,
+(rankings, agreement, verdict, design review), ``allocation`` (with an
+``[allocation]`` table: the cheapest tolerances that meet the spec); then, only when writing,
 ``figures`` and ``report``. Computing writes nothing; writing goes through
 :class:`kinsens.output.OutputFolder`, which never replaces anything kinsens
 did not write.
@@ -130,8 +131,9 @@ class Study:
         ``[mechanism]`` table as a dict (``{"type": "par2", "La": 400.0, ...}``).
     workspace, tolerances : dict
         The ``[workspace]`` and ``[tolerances]`` tables (mm, deg).
-    points, analysis, design, run : dict, optional
-        The other tables of a study file; defaults as in a file.
+    points, analysis, design, calibration, allocation, run : dict, optional
+        The other tables of a study file; defaults as in a file (``calibration``
+        and ``allocation`` only run when given).
     name : str
         Names the output folder when written by the CLI.
     seed : int
@@ -142,7 +144,8 @@ class Study:
 
     def __init__(self, *, mechanism, workspace: dict, tolerances: dict, points: dict | None = None,
                  analysis: dict | None = None, design: dict | None = None, run: dict | None = None,
-                 name: str = "study", seed: int = 0, description: str = ""):
+                 name: str = "study", seed: int = 0, description: str = "", calibration: dict | None = None,
+                 allocation: dict | None = None):
         from kinsens.study.spec import spec_from_table
 
         instance = None
@@ -150,7 +153,8 @@ class Study:
             instance, mechanism = mechanism, {"type": mechanism.name}
         raw = {"study": {"name": name, "seed": seed, "description": description}, "mechanism": mechanism,
                "workspace": workspace, "tolerances": tolerances}
-        for key, table in (("points", points), ("analysis", analysis), ("design", design), ("run", run)):
+        for key, table in (("points", points), ("analysis", analysis), ("design", design), ("run", run),
+                           ("calibration", calibration), ("allocation", allocation)):
             if table is not None:
                 raw[key] = table
         text = json.dumps(raw, indent=1, sort_keys=True, default=repr)
@@ -443,6 +447,30 @@ def _calibration(ctx: StudyResult, cal: dict) -> None:
         ctx.frames["calibration_sweep"] = first(sweep, ["model"])
 
 
+def _allocation(ctx: StudyResult) -> None:
+    """The cheapest tolerances that meet the spec, verified on the exact model (docs/allocation.md)."""
+    from kinsens.compare.allocation import AllocationSettings, allocate
+    from kinsens.study.spec import allocation_arrays
+
+    spec, mech, al = ctx.spec, ctx.mechanism, ctx.spec.allocation
+    arr = allocation_arrays(al, mech.source_names)  # min_factor <= 1 <= max_factor for every source
+    settings = AllocationSettings(
+        spec_mm=spec.spec_mm, target=al["target"], level=al.get("yield", 0.95), a=arr["a"], b=arr["b"],
+        min_factor=arr["min_factor"], max_factor=arr["max_factor"],
+        mc_samples=min(al["mc_samples"], 512) if ctx.quick else al["mc_samples"],
+        max_iterations=al["max_iterations"], whatif_factor=al["whatif_factor"], whatif_k=al["whatif_k"],
+        conf_level=spec.conf_level)
+    model = al["model"]
+    cfg = ctx.mc_config
+    # local joblib workers for the exact evaluations (a dask cluster is the Monte-Carlo stage's)
+    backend = cfg.backend if cfg is not None and cfg.backend in ("loky", "threading") else "loky"
+    n_jobs = 1 if cfg is None or cfg.backend == "sequential" else cfg.n_jobs
+    res = allocate(mech, model, ctx.workspace.q, ctx.workspace.labels, ctx.results[("indices", model)].J,
+                   ctx.tolerances, settings, study_seeds(spec.seed)["allocation"], n_jobs=n_jobs, backend=backend)
+    ctx.results[("allocation", model)] = res
+    ctx.frames.update(res.frames)
+
+
 def _dask_client(scheduler):
     try:
         from dask.distributed import Client
@@ -535,6 +563,9 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
                     client.close()
     with _Stage(timings, "compare"):
         _compare(ctx)
+    if spec.allocation:
+        with _Stage(timings, "allocation"):
+            _allocation(ctx)
     ctx.wall_time_s = time.perf_counter() - t0
     return ctx
 

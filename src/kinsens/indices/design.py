@@ -22,7 +22,8 @@ import pandas as pd
 
 from kinsens.seeds import as_generator
 
-__all__ = ["SCENARIOS", "scenario_factors", "DesignResult", "deterministic_design", "monte_carlo_design"]
+__all__ = ["SCENARIOS", "scenario_factors", "DesignResult", "deterministic_design", "exact_position_norm",
+           "monte_carlo_design"]
 
 SCENARIOS = ("baseline", "vital_reduced", "nonvital_reduced")
 
@@ -96,6 +97,20 @@ def deterministic_design(mech, model, q, t, vital_mask, reduce_factor, labels, p
     return DesignResult(model, "deterministic", tuple(labels), np.asarray(points), errs)
 
 
+def exact_position_norm(mech, model, q, X):
+    """Exact position error norm of the machines ``X`` at the poses ``q``: ``(norm, ok)``, each (n_poses, n).
+
+    ``X`` (n, n_sources) holds the source errors in internal units (mm, rad);
+    ``norm`` is NaN where the machine cannot assemble (``ok`` False). The one
+    Monte-Carlo evaluation of a set of tolerances on the exact machine: the
+    precision design and the tolerance allocation both call it.
+    """
+    e, ok = mech.error(model, q, X)
+    e = e[mech.group_rows()[0][1]]  # the position error, mm
+    norm = np.sqrt((e * e).sum(axis=0))
+    return np.where(ok, norm, np.nan), ok
+
+
 def monte_carlo_design(mech, model, q, tolerances, vital_mask, reduce_factor, labels, points, *,
                        n_samples: int, seed) -> DesignResult:
     """Statistics of the exact error norm over sampled machines, per scenario.
@@ -108,11 +123,8 @@ def monte_carlo_design(mech, model, q, tolerances, vital_mask, reduce_factor, la
     errs, p95, failed, kept = {}, {}, 0, None
     pos = mech.group_rows()[0][1]  # the position error, mm
     for s, f in scenario_factors(vital_mask, reduce_factor).items():
-        e, ok = mech.error(model, q, X * f)
-        e = e[pos]
-        norm = np.sqrt((e * e).sum(axis=0))
+        norm, ok = exact_position_norm(mech, model, q, X * f)
         failed = max(failed, int((~ok).sum()))
-        norm = np.where(ok, norm, np.nan)
         errs[s] = np.nanmean(norm, axis=1)
         p95[s] = np.nanpercentile(norm, 95, axis=1)
         if s == "baseline":

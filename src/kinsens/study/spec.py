@@ -59,6 +59,8 @@ _SCHEMA = {
                  "morris_levels", "trajectories", "convergence"},
     "design": {"vital", "vital_k", "vital_share", "reduce_factor", "spec_mm", "spec_arcsec", "mc_samples"},
     "calibration": {"measure", "poses", "noise_mm", "noise_arcsec", "sweep_poses", "sweep_noise"},
+    "allocation": {"cost", "a", "b", "target", "yield", "min_factor", "max_factor", "mc_samples", "max_iterations",
+                   "whatif_factor", "whatif_k", "model", "sources"},
     "run": {"n_jobs", "backend", "scheduler", "chunk_poses"},
 }
 _REQUIRED = ("study", "mechanism", "workspace", "tolerances")
@@ -96,6 +98,14 @@ BOUNDS = {
     ("calibration", "poses"): (1, MAX_POINTS),
     ("calibration", "noise_mm"): (0.0, 10.0),         # > 0
     ("calibration", "noise_arcsec"): (0.0, 36000.0),  # > 0
+    ("allocation", "a"): (0.0, 1e12),                 # cost of a source: a + b / t
+    ("allocation", "b"): (0.0, 1e12),                 # > 0
+    ("allocation", "yield"): (0.5, 0.999999),
+    ("allocation", "min_factor"): (1e-3, 1.0),        # bounds on a tolerance, times its initial value
+    ("allocation", "max_factor"): (1.0, 1e3),
+    ("allocation", "mc_samples"): (64, MAX_SAMPLES),
+    ("allocation", "max_iterations"): (1, 50),
+    ("allocation", "whatif_factor"): (1.0, 1000.0),   # > 1
     ("tolerances", "k"): (1.0, 10.0),
     ("workspace", "poses"): (1, MAX_POSES),           # grid nodes or samples
     ("points", "samples"): (1, MAX_POINTS),
@@ -150,6 +160,8 @@ class StudySpec:
     calibration: dict | None = None
     #: share of the total score that a variance-based method's vital set holds
     vital_share: float = 0.9
+    #: the validated [allocation] table, or None (docs/allocation.md)
+    allocation: dict | None = None
 
     @property
     def sha256(self) -> str:
@@ -473,6 +485,9 @@ def spec_from_table(raw: dict, path, text: str, *, mechanism=None) -> StudySpec:
         raise de.err("spec_arcsec", f"applies to mechanisms with orientation outputs; '{kind}' has position only.")
     mc_samples = de.get("mc_samples", 4096, kind="int", check=_bound("design", "mc_samples"))
     calibration = _calibration(S("calibration"), mech) if "calibration" in raw else None
+    allocation = None
+    if "allocation" in raw:
+        allocation = _allocation(S("allocation"), mech, models, tolerances, spec_mm, spec_arcsec)
 
     ru = S("run")
     n_jobs = ru.get("n_jobs", -1, kind="int", check=_n_jobs)
@@ -491,7 +506,8 @@ def spec_from_table(raw: dict, path, text: str, *, mechanism=None) -> StudySpec:
                      morris_levels=morris_levels, trajectories=trajectories, convergence=convergence, vital=vital, vital_k=vital_k,
                      reduce_factor=reduce_factor, spec_mm=spec_mm, mc_samples=mc_samples, n_jobs=n_jobs,
                      backend=backend, scheduler=scheduler, chunk_poses=chunk_poses, mechanism=mechanism,
-                     spec_arcsec=spec_arcsec, calibration=calibration, vital_share=vital_share)
+                     spec_arcsec=spec_arcsec, calibration=calibration, vital_share=vital_share,
+                     allocation=allocation)
     return spec
 
 
@@ -635,6 +651,66 @@ def _calibration(ca: _Section, mech) -> dict:
     elif sn is not None:
         raise ca.err("sweep_noise", "applies together with sweep_poses.")
     return out
+
+
+ALLOCATION_SOURCE_KEYS = ("a", "b", "min_factor", "max_factor")
+
+
+def _allocation(al: _Section, mech, models, tolerances, spec_mm, spec_arcsec) -> dict:
+    """The [allocation] table (docs/allocation.md): cost model, target, bounds, verification settings."""
+    if spec_mm is None:
+        raise StudyError(al.path, "allocation", "needs an accuracy requirement: set [design] spec_mm (mm), the "
+                         "spec the allocated tolerances must meet.")
+    if spec_arcsec is not None:
+        raise StudyError(al.path, "allocation", "allocates against the position requirement spec_mm only; this "
+                         "study also sets [design] spec_arcsec, which the allocation cannot meet yet. Remove one "
+                         "of them.")
+    num = lambda key, default, **kw: al.get(key, default, kind="number",  # noqa: E731
+                                            check=_bound("allocation", key, integer=False, **kw))
+    out = {"cost": al.get("cost", "reciprocal", kind="str", allowed=["reciprocal"]),
+           "a": num("a", 0.0), "b": num("b", 1.0, lo_open=True),
+           "target": al.get("target", "yield", kind="str", allowed=["yield", "p95"])}
+    if out["target"] == "yield":
+        out["yield"] = num("yield", 0.99)
+    elif al.has("yield"):
+        raise al.err("yield", "applies to target = \"yield\" only (target = \"p95\" is P95 <= spec_mm).")
+    out["min_factor"], out["max_factor"] = num("min_factor", 0.1), num("max_factor", 10.0)
+    out["mc_samples"] = al.get("mc_samples", 4096, kind="int", check=_bound("allocation", "mc_samples"))
+    out["max_iterations"] = al.get("max_iterations", 8, kind="int", check=_bound("allocation", "max_iterations"))
+    out["whatif_factor"] = num("whatif_factor", 2.0, lo_open=True)
+    n_active = sum(1 for s in mech.sources if tolerances["sources"].get(s.name, tolerances[s.group]) > 0)
+    out["whatif_k"] = al.get("whatif_k", min(5, n_active), kind="int", check=_in(1, n_active, integer=True))
+    default_model = "closed-loop" if "closed-loop" in models else models[0]
+    out["model"] = al.get("model", default_model, kind="str", allowed=list(models))
+    overrides = al.get("sources", {}, kind=None)
+    if not isinstance(overrides, dict):
+        raise al.err("sources", "must be a table of {source = {a = ..., b = ..., min_factor = ..., max_factor = "
+                     "...}}.")
+    names = mech.source_names
+    groups = {s.name: s.group for s in mech.sources}
+    out["sources"] = {}
+    for name, table in overrides.items():
+        sub = _Section(al.path, "allocation.sources", {name: table})
+        if name not in names:
+            raise sub.err(name, f"unknown source of '{mech.name}'. Allowed: {', '.join(names)}.")
+        if not isinstance(table, dict) or not table:
+            raise sub.err(name, f"must be a table with any of {', '.join(ALLOCATION_SOURCE_KEYS)}, e.g. "
+                          f"{{ b = 2.0 }}. Got {_show(table)} instead.")
+        if tolerances["sources"].get(name, tolerances[groups[name]]) == 0:
+            raise sub.err(name, "has a zero tolerance: it is fixed and not allocated.")
+        row = _Section(al.path, f"allocation.sources.{name}", table)
+        for key in table:
+            if key not in ALLOCATION_SOURCE_KEYS:
+                raise row.err(key, f"is an unknown key. Allowed keys: {', '.join(ALLOCATION_SOURCE_KEYS)}.")
+        out["sources"][name] = {k: row.get(k, kind="number", check=_bound("allocation", k, integer=False,
+                                                                           lo_open=k == "b")) for k in table}
+    return out
+
+
+def allocation_arrays(al: dict, names) -> dict:
+    """The [allocation] cost and bounds per source (in ``names`` order): ``a``, ``b``, ``min_factor``, ``max_factor``."""
+    return {key: np.array([float(al["sources"].get(n, {}).get(key, al[key])) for n in names])
+            for key in ALLOCATION_SOURCE_KEYS}
 
 
 def _max_grid(k: int) -> int:

@@ -60,6 +60,11 @@ class Tolerance:
     def unit(self) -> str:
         return USER_UNITS[self.group]
 
+    @property
+    def to_internal(self) -> float:
+        """Internal units per file unit (1 for mm, π/180 for deg)."""
+        return _TO_INTERNAL[self.group]
+
     def frozen(self):
         """The scipy.stats distribution (internal units)."""
         t, k = self.t, self.k
