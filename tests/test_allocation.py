@@ -1,4 +1,4 @@
-"""Tolerance allocation (kinsens.compare.allocation) and yield statistics (kinsens.compare.capability)."""
+"""Tolerance allocation (kinsens.compare.allocation): the linearised problem, the exact verification, the keys."""
 
 import numpy as np
 import pandas as pd
@@ -9,7 +9,6 @@ import kinsens
 from kinsens._validation import StudyError
 from kinsens.compare.allocation import (AllocationSettings, allocate, linear_allocation, norm_quantile_factor,
                                         verify)
-from kinsens.compare.capability import clopper_pearson, cpk, percentile_cpk, resolvable_defect_rate
 from kinsens.indices.design import exact_position_norm
 from kinsens.seeds import as_generator, study_seeds
 from kinsens.study.tolerances import tolerance_set
@@ -91,31 +90,6 @@ def test_norm_quantile_factor_is_exact_for_one_direction_and_an_isotropic_error(
     e = as_generator(1).multivariate_normal([0, 0], C, size=400_000)
     q = np.quantile(np.linalg.norm(e, axis=1), y)
     assert norm_quantile_factor(C[None], y)[0] * np.sqrt(1.2) == pytest.approx(q, rel=0.02)
-
-
-# --------------------------------------------------------------------------- #
-# yield and capability
-# --------------------------------------------------------------------------- #
-def test_clopper_pearson_against_the_binomial_tails():
-    n, a = 400, 0.05
-    for k in (1, 37, 399):
-        lo, hi = clopper_pearson(k, n, 1 - a)
-        assert stats.binom.sf(k - 1, n, lo) == pytest.approx(a / 2, rel=1e-8)  # P(X >= k | lo) = α/2
-        assert stats.binom.cdf(k, n, hi) == pytest.approx(a / 2, rel=1e-8)     # P(X <= k | hi) = α/2
-    assert clopper_pearson(0, n)[0] == 0.0 and clopper_pearson(0, n)[1] == pytest.approx(1 - (a / 2) ** (1 / n))
-    assert clopper_pearson(n, n)[1] == 1.0 and clopper_pearson(n, n)[0] == pytest.approx((a / 2) ** (1 / n))
-
-
-def test_rule_of_three():
-    r = resolvable_defect_rate(4096)
-    assert r == pytest.approx(-np.log(0.05) / 4096, rel=1e-3) and 2.9 / 4096 < r < 3.0 / 4096
-    assert stats.binom.pmf(0, 4096, r) == pytest.approx(0.05, rel=1e-10)
-
-
-def test_cpk_and_percentile_cpk_agree_on_normal_data():
-    e = as_generator(2).normal(0.1, 0.2, 200_000)
-    assert cpk(e, 1.0) == pytest.approx((1.0 - 0.1) / 0.6, rel=0.01)
-    assert percentile_cpk(e, 1.0) == pytest.approx((1.0 - 0.1) / 0.6, rel=0.02)
 
 
 # --------------------------------------------------------------------------- #

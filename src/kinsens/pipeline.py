@@ -295,9 +295,12 @@ def _compare(ctx: StudyResult) -> None:
     ctx.frames["verdict"] = vital_verdict(ranked, claimed, groups, share, members=members)
     mc = {m: ctx.results[("mc", m, "workspace")] for m in spec.models if ("mc", m, "workspace") in ctx.results}
     if spec.spec_mm is not None and mc:
-        review, contrib = design_review(mc, spec.spec_mm)
+        from kinsens.compare.capability import capability_frame
+
+        review, contrib = design_review(mc, spec.spec_mm, spec.conf_level)
         ctx.frames["design_review"] = review
         ctx.frames["contributors"] = contrib
+        ctx.frames["capability"] = capability_frame(mc, spec.spec_mm, dict(spec.direction_spec_mm))
     # worst case, RSS and Monte-Carlo side by side, per model and workspace pose
     from kinsens.compare.stack import tolerance_stack
 
@@ -349,7 +352,8 @@ def mc_config(spec, *, n_jobs=None, backend=None, samples=None, quick=False, pro
         jobs = capped
     return MCConfig(samples=n, trajectories=traj, morris_levels=spec.morris_levels, bootstrap=boot,
                     conf_level=spec.conf_level, second_order=spec.second_order, spec_mm=spec.spec_mm,
-                    spec_arcsec=spec.spec_arcsec, convergence=spec.convergence, n_jobs=jobs, backend=backend,
+                    spec_arcsec=spec.spec_arcsec, direction_spec_mm=spec.direction_spec_mm,
+                    convergence=spec.convergence, n_jobs=jobs, backend=backend,
                     chunk_poses=spec.chunk_poses, progress=progress)
 
 

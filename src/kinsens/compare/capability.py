@@ -21,8 +21,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
-__all__ = ["clopper_pearson", "resolvable_defect_rate", "cpk", "percentile_cpk"]
+from kinsens.montecarlo.kernel import CAPABILITY_PERCENTILES
+
+__all__ = ["clopper_pearson", "resolvable_defect_rate", "cpk", "percentile_cpk",
+           "capability_frame"]
 
 
 def clopper_pearson(k, n, conf: float = 0.95):
@@ -55,16 +59,53 @@ def resolvable_defect_rate(n: int, conf: float = 0.95) -> float:
     return float(-np.expm1(np.log1p(-conf) / n))
 
 
-def cpk(e, spec: float, axis: int = -1):
-    """Cpk of signed errors ``e`` against ``±spec`` along ``axis`` (NaN samples ignored)."""
-    mu = np.nanmean(e, axis=axis)
-    sd = np.nanstd(e, axis=axis, ddof=1)
+def _cpk_from(mu, sd, spec):
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.minimum(spec - mu, spec + mu) / (3.0 * sd)
 
 
-def percentile_cpk(e, spec: float, axis: int = -1):
-    """Percentile-based Cpk (ISO 22514-2): ``min(spec - P50, P50 + spec) / ((P99.865 - P0.135) / 2)``."""
-    lo, med, hi = np.nanpercentile(e, [0.135, 50.0, 99.865], axis=axis)
+def _percentile_cpk_from(lo, med, hi, spec):
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.minimum(spec - med, med + spec) / ((hi - lo) / 2.0)
+
+
+def cpk(e, spec: float, axis: int = -1):
+    """Cpk of signed errors ``e`` against ``±spec`` along ``axis`` (NaN samples ignored)."""
+    return _cpk_from(np.nanmean(e, axis=axis), np.nanstd(e, axis=axis, ddof=1), spec)
+
+
+def percentile_cpk(e, spec: float, axis: int = -1):
+    """Percentile-based Cpk (ISO 22514-2): ``min(spec - P50, P50 + spec) / ((P99.865 - P0.135) / 2)``."""
+    lo, med, hi = np.nanpercentile(e, CAPABILITY_PERCENTILES, axis=axis)
+    return _percentile_cpk_from(lo, med, hi, spec)
+
+
+def capability_frame(mc_results: dict, spec_mm: float, direction_spec=None) -> pd.DataFrame:
+    """capability.csv: per model, workspace pose and position direction, Cpk of the signed error.
+
+    Parameters
+    ----------
+    mc_results : {model: MCResult} of the workspace Monte-Carlo runs
+    spec_mm : float
+        The norm requirement; a direction without its own spec is read against ``±spec_mm``
+        (``spec_kind = "norm"``: necessary for the norm spec, since a norm within it has every component
+        within it).
+    direction_spec : {output: mm}, optional
+        ``[design] direction_spec_mm``: ``±spec`` on that direction (``spec_kind = "direction"``).
+    """
+    direction_spec = dict(direction_spec or {})
+    rows = []
+    for model, res in mc_results.items():
+        pp = res.per_pose
+        outs = [res.outputs[k] for k in res.position_rows]
+        for p, lab in enumerate(res.labels):
+            for k, o in enumerate(outs):
+                s = float(direction_spec.get(o, spec_mm))
+                mu, sd = float(pp["dir_mean"][p, k]), float(pp["dir_std"][p, k])
+                lo, med, hi = (float(x) for x in pp["dir_pct"][p, k])
+                rows.append({"model": model, "pose": lab, "direction": o, "spec_mm": s,
+                             "spec_kind": "direction" if o in direction_spec else "norm", "mean_mm": mu,
+                             "std_mm": sd, "p0135_mm": lo, "p50_mm": med, "p99865_mm": hi,
+                             "cpk": float(_cpk_from(mu, sd, s)),
+                             "cpk_percentile": float(_percentile_cpk_from(lo, med, hi, s))})
+    return pd.DataFrame(rows)

@@ -34,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from kinsens.compare import ranking
+from kinsens.compare.capability import clopper_pearson
 from kinsens.compare.worst import worst_index
 
 __all__ = ["VITAL_SHARE", "unit_group_method", "scores_frame", "rankings", "vital_sets", "vital_verdict",
@@ -154,7 +155,7 @@ def design_statements(design: pd.DataFrame) -> list[str]:
     return out
 
 
-def design_review(mc_results: dict, spec_mm: float) -> tuple[pd.DataFrame, pd.DataFrame]:
+def design_review(mc_results: dict, spec_mm: float, conf: float = 0.95) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Design review against an accuracy requirement on the error norm.
 
     Parameters
@@ -162,6 +163,9 @@ def design_review(mc_results: dict, spec_mm: float) -> tuple[pd.DataFrame, pd.Da
     mc_results : {model: MCResult} of the workspace Monte-Carlo runs
     spec_mm : float
         Requirement on the error norm, mm.
+    conf : float
+        Confidence of the Clopper-Pearson interval ``[yield_lo, yield_hi]`` of
+        the yield at each pose, from the ``n_machines`` independent machines.
 
     Returns
     -------
@@ -181,9 +185,12 @@ def design_review(mc_results: dict, spec_mm: float) -> tuple[pd.DataFrame, pd.Da
         worst = worst_index(e["p95_mm"].to_numpy(dtype=float), e["p_meet_spec"].to_numpy(dtype=float),
                             e["pose"].to_numpy())
         coords = [c for c, _ in res.task_columns]
+        n_base = res.per_pose["n_base"]
+        lo, hi = clopper_pearson(res.per_pose["n_meet_base"], n_base, conf)
         for i, r in e.iterrows():
             rows.append({"model": model, "pose": r["pose"], **{c: r[c] for c in coords}, "spec_mm": spec_mm,
-                         "p_meet": r["p_meet_spec"], "p95_mm": r["p95_mm"], "mean_mm": r["mean_mm"],
+                         "p_meet": r["p_meet_spec"], "yield_lo": lo[i], "yield_hi": hi[i],
+                         "n_machines": int(n_base[i]), "p95_mm": r["p95_mm"], "mean_mm": r["mean_mm"],
                          "worst": i == worst})
         pp = res.per_pose
         k_norm = list(res.outputs).index("norm")

@@ -38,6 +38,10 @@ class MCConfig:
     spec_arcsec : float or None
         Accuracy requirement on the orientation error norm, arcsec (mechanisms
         with orientation outputs); a machine meets the spec when it meets both.
+    direction_spec_mm : tuple of (output, mm)
+        Optional requirements ``|e_o| <= spec`` on single position directions
+        (``[design] direction_spec_mm``); a machine meets the spec when it also
+        meets every one of them.
     convergence : bool
         Also compute aggregated Sobol indices at N/16, N/8, N/4, N/2.
     n_jobs : int
@@ -56,6 +60,7 @@ class MCConfig:
     second_order: bool = False
     spec_mm: float | None = None
     spec_arcsec: float | None = None
+    direction_spec_mm: tuple = ()
     convergence: bool = True
     n_jobs: int = -1
     backend: str = "loky"

@@ -14,7 +14,11 @@ from kinsens.mechanisms.base import ARCSEC_PER_RAD
 from kinsens.montecarlo.designs import POINT_METHODS
 from kinsens.seeds import seed_int
 
-__all__ = ['linear_contributions', 'error_outputs', 'chunk_task', 'point_method']
+__all__ = ['CAPABILITY_PERCENTILES', 'linear_contributions', 'error_outputs', 'chunk_task', 'point_method']
+
+#: percentiles of the signed error per direction (the percentile-based capability, ISO 22514-2: the normal
+#: ±3σ points and the median)
+CAPABILITY_PERCENTILES = (0.135, 50.0, 99.865)
 
 def linear_contributions(J, std):
     """Linearised variance contributions ``J_kj² σ_j² / Σ_j J_kj² σ_j²``.
@@ -83,14 +87,29 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
             res["rot_mean"] = rn.mean(axis=1)
             res["rot_p95"] = np.percentile(rn, 95, axis=1)
             res["rot_max"] = rn.max(axis=1)
+    # signed error of every position direction (capability): mean, std and the percentiles of ISO 22514-2
+    ep = np.where(ok[None], e[rows[0]], np.nan)  # (K, P, n)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a pose where every machine failed: NaN
+        res["dir_mean"] = np.nanmean(ep, axis=2).T  # (P, K)
+        res["dir_std"] = np.nanstd(ep, axis=2, ddof=1).T
+        res["dir_pct"] = np.nanpercentile(ep, CAPABILITY_PERCENTILES, axis=2).transpose(2, 1, 0)  # (P, K, 3)
     if cfg.spec_mm is not None or cfg.spec_arcsec is not None:
         meets = ok.copy()
         if cfg.spec_mm is not None:
             meets &= nrm <= cfg.spec_mm
         if cfg.spec_arcsec is not None and len(rows) > 1:
             meets &= Y[:, e.shape[0] + 1, :] <= cfg.spec_arcsec / ARCSEC_PER_RAD
+        outs = list(mech.outputs)
+        for o, s in cfg.direction_spec_mm:
+            meets &= np.abs(e[outs.index(o)]) <= s
         res["p_meet"] = meets.mean(axis=1)
         res["all_meet"] = meets.all(axis=0)  # (n,) machines meeting the spec at every pose of the chunk
+        # the independent machines among the rows (Clopper-Pearson): the Saltelli design's base matrix A
+        # (every (D+2)-th row, 2D+2 with second order); every row of a plain sample
+        step = (2 * D + 2 if cfg.second_order else D + 2) if "sobol" in methods_X else 1
+        res["n_meet_base"] = meets[:, ::step].sum(axis=1)
+        res["n_base"] = np.full(len(q), meets[:, ::step].shape[1])
     if "sobol" in methods_X:
         good = nf == 0
         Yg = np.where(good[:, None, None], Y, 0.0)

@@ -57,7 +57,8 @@ _SCHEMA = {
     "tolerances": {"linear", "angular", "distribution", "k", "sources"},
     "analysis": {"models", "methods", "samples", "second_order", "bootstrap", "conf_level",
                  "morris_levels", "trajectories", "convergence"},
-    "design": {"vital", "vital_k", "vital_share", "reduce_factor", "spec_mm", "spec_arcsec", "mc_samples"},
+    "design": {"vital", "vital_k", "vital_share", "reduce_factor", "spec_mm", "spec_arcsec", "mc_samples",
+               "direction_spec_mm"},
     "calibration": {"measure", "poses", "noise_mm", "noise_arcsec", "sweep_poses", "sweep_noise"},
     "allocation": {"cost", "a", "b", "target", "yield", "min_factor", "max_factor", "mc_samples", "max_iterations",
                    "whatif_factor", "whatif_k", "model", "sources"},
@@ -160,6 +161,8 @@ class StudySpec:
     calibration: dict | None = None
     #: share of the total score that a variance-based method's vital set holds
     vital_share: float = 0.9
+    #: requirements |e_o| <= spec on single position directions, ((output, mm), ...) in output order
+    direction_spec_mm: tuple = ()
     #: the validated [allocation] table, or None (docs/allocation.md)
     allocation: dict | None = None
 
@@ -484,10 +487,11 @@ def spec_from_table(raw: dict, path, text: str, *, mechanism=None) -> StudySpec:
     if spec_arcsec is not None and len(mech.output_groups) < 2:
         raise de.err("spec_arcsec", f"applies to mechanisms with orientation outputs; '{kind}' has position only.")
     mc_samples = de.get("mc_samples", 4096, kind="int", check=_bound("design", "mc_samples"))
+    direction_spec = _direction_spec(de, mech, spec_mm)
     calibration = _calibration(S("calibration"), mech) if "calibration" in raw else None
     allocation = None
     if "allocation" in raw:
-        allocation = _allocation(S("allocation"), mech, models, tolerances, spec_mm, spec_arcsec)
+        allocation = _allocation(S("allocation"), mech, models, tolerances, spec_mm, spec_arcsec, direction_spec)
 
     ru = S("run")
     n_jobs = ru.get("n_jobs", -1, kind="int", check=_n_jobs)
@@ -507,7 +511,7 @@ def spec_from_table(raw: dict, path, text: str, *, mechanism=None) -> StudySpec:
                      reduce_factor=reduce_factor, spec_mm=spec_mm, mc_samples=mc_samples, n_jobs=n_jobs,
                      backend=backend, scheduler=scheduler, chunk_poses=chunk_poses, mechanism=mechanism,
                      spec_arcsec=spec_arcsec, calibration=calibration, vital_share=vital_share,
-                     allocation=allocation)
+                     allocation=allocation, direction_spec_mm=direction_spec)
     return spec
 
 
@@ -656,7 +660,26 @@ def _calibration(ca: _Section, mech) -> dict:
 ALLOCATION_SOURCE_KEYS = ("a", "b", "min_factor", "max_factor")
 
 
-def _allocation(al: _Section, mech, models, tolerances, spec_mm, spec_arcsec) -> dict:
+def _direction_spec(de: _Section, mech, spec_mm) -> tuple:
+    """[design] direction_spec_mm = {x = 0.3, ...}: |e_x| <= 0.3 mm on top of spec_mm, ((output, mm), ...)."""
+    if not de.has("direction_spec_mm"):
+        return ()
+    table = de.t["direction_spec_mm"]
+    pos = list(mech.output_groups[0].outputs)
+    if not isinstance(table, dict) or not table:
+        raise de.err("direction_spec_mm", f"must be a table {{direction = mm}} over the position outputs "
+                     f"{', '.join(pos)}, e.g. {{ {pos[0]} = 0.3 }}. Got {_show(table)} instead.")
+    if spec_mm is None:
+        raise de.err("direction_spec_mm", "applies together with spec_mm (the requirement on the error norm).")
+    sub = _Section(de.path, "design.direction_spec_mm", table)
+    for o in table:
+        if o not in pos:
+            raise sub.err(o, f"is not a position output of '{mech.name}'. Allowed: {', '.join(pos)}.")
+        sub.get(o, kind="number", check=_bound("design", "spec_mm", integer=False, lo_open=True), unit="mm")
+    return tuple((o, float(table[o])) for o in pos if o in table)
+
+
+def _allocation(al: _Section, mech, models, tolerances, spec_mm, spec_arcsec, direction_spec) -> dict:
     """The [allocation] table (docs/allocation.md): cost model, target, bounds, verification settings."""
     if spec_mm is None:
         raise StudyError(al.path, "allocation", "needs an accuracy requirement: set [design] spec_mm (mm), the "
@@ -665,6 +688,10 @@ def _allocation(al: _Section, mech, models, tolerances, spec_mm, spec_arcsec) ->
         raise StudyError(al.path, "allocation", "allocates against the position requirement spec_mm only; this "
                          "study also sets [design] spec_arcsec, which the allocation cannot meet yet. Remove one "
                          "of them.")
+    if direction_spec:
+        raise StudyError(al.path, "allocation", "allocates against the norm requirement spec_mm only; this study "
+                         "also sets [design] direction_spec_mm, which the allocation cannot meet yet. Remove one of "
+                         "them.")
     num = lambda key, default, **kw: al.get(key, default, kind="number",  # noqa: E731
                                             check=_bound("allocation", key, integer=False, **kw))
     out = {"cost": al.get("cost", "reciprocal", kind="str", allowed=["reciprocal"]),
