@@ -217,3 +217,22 @@ La1 = 0.0
                                               "La1 = { b = 2.0 }"))
     with pytest.raises(StudyError, match=r"\[allocation.sources\] La1 has a zero tolerance: it is fixed"):
         kinsens.load_study(p)
+
+
+def test_report_answers_with_the_cheapest_tolerances(small, tmp_path):
+    from kinsens.report.html import report_sections
+
+    out = small.write(tmp_path / "r", figures=False)
+    summary = (out / "summary.md").read_text()
+    page = (out / "report.html").read_text()
+    w = small.frames["allocation_whatif"].set_index("scenario")
+    heading = report_sections(small)[-1]
+    assert heading == "9. Tolerance allocation: the cheapest tolerances that meet the spec"
+    assert f'<h2 id="s9">{heading}</h2>' in page and 'href="#s9"' in page
+    assert f"## {heading.split('. ', 1)[1]}" in summary
+    line = next(x for x in summary.splitlines() if x.startswith("- Target: at least 95 %"))
+    assert f"cost {w.loc['allocated', 'cost']:.4g} against {w.loc['initial', 'cost']:.4g}" in line
+    assert f"verified yield {100 * w.loc['allocated', 'yield']:.2f} %" in line
+    assert f"{100 * w.loc['allocated', 'yield_lo']:.2f} – {100 * w.loc['allocated', 'yield_hi']:.2f} %" in line
+    for name in ("allocation.csv", "allocation_whatif.csv", "allocation_iterations.csv"):
+        assert (out / name).is_file() and name in page

@@ -178,6 +178,7 @@ def figure_jobs(ctx) -> dict:
         jobs["fig_error_histograms"] = lambda: error_histograms(mcd, spec_mm=ctx.spec.spec_mm)
     jobs.update(report_figure_jobs(ctx))
     jobs.update(calibration_figure_jobs(ctx))
+    jobs.update(allocation_figure_jobs(ctx))
     return jobs
 
 
@@ -782,3 +783,57 @@ def calibration_figure_jobs(ctx) -> dict:
     if "calibration_sweep" in f and len(f["calibration_sweep"]):
         jobs["fig_calibration_sweep"] = lambda: calibration_sweep_plot(f["calibration_sweep"])
     return jobs
+
+
+def allocation_bars(allocation, whatif, target_level=None):
+    """The allocation (allocation.csv, allocation_whatif.csv): left, every source's tolerance after / before
+    (log scale; below 1 tightened, above 1 loosened, the bound marked); right, cost against the verified yield
+    of every what-if scenario, with the target."""
+    fig, (ax, bx) = _subplots(1, 2, figsize=(MAX_WIDTH_IN, 4.2), gridspec_kw={"width_ratios": [1.6, 1.0]})
+    a = allocation[allocation["bound"] != "fixed"]
+    f = a["factor"].to_numpy(dtype=float)
+    x = np.arange(len(a))
+    ax.bar(x, f - 1.0, bottom=1.0, color=np.where(f < 1, "#b3261e", "#1e7b34"), edgecolor="k", lw=0.4)
+    for xi, fi, b in zip(x, f, a["bound"]):
+        if b in ("lower", "upper"):
+            ax.annotate(b, (xi, fi), ha="center", va="bottom" if fi >= 1 else "top", fontsize=FONT - 2)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xticks(x, list(a["source"]), rotation=60, ha="right", fontsize=FONT - 1)
+    ax.set_ylabel("tolerance after / before", fontsize=FONT)
+    ax.set_title(f"allocated tolerances ({a['model'].iloc[0]})", fontsize=FONT + 1)
+    ax.tick_params(labelsize=FONT)
+    ax.grid(axis="y", alpha=0.3, which="both")
+    marks = {"initial": ("s", "#555555"), "top_k": ("o", "#1f5fa8"), "uniform": ("D", "#a87800"),
+             "allocated": ("*", "#b3261e")}
+    for sc, (m, col) in marks.items():
+        sub = whatif[whatif["scenario"] == sc]
+        if not len(sub):
+            continue
+        y = sub["yield"].to_numpy(dtype=float)
+        err = np.vstack([y - sub["yield_lo"].to_numpy(dtype=float), sub["yield_hi"].to_numpy(dtype=float) - y])
+        bx.errorbar(sub["cost"], 100 * y, yerr=100 * err, fmt=m, color=col, ms=11 if sc == "allocated" else 6,
+                    capsize=2, lw=0.8, label=sc.replace("_", "-"))
+        if sc == "top_k":
+            for k, c, yy in zip(sub["k"], sub["cost"], y):
+                bx.annotate(str(k), (c, 100 * yy), xytext=(4, -10), textcoords="offset points", fontsize=FONT - 2)
+    if target_level is not None:
+        bx.axhline(100 * target_level, color="#b3261e", ls="--", lw=0.9, label=f"target {100 * target_level:g} %")
+    bx.set_xlabel("cost (a + b / t summed)", fontsize=FONT)
+    bx.set_ylabel("yield, smallest over the poses [%]", fontsize=FONT)
+    bx.set_title("cost and verified yield", fontsize=FONT + 1)
+    bx.tick_params(labelsize=FONT)
+    bx.grid(alpha=0.3)
+    bx.legend(fontsize=FONT - 2, loc="lower right")
+    fig.tight_layout()
+    return fig
+
+
+def allocation_figure_jobs(ctx) -> dict:
+    """The allocation figure, when the study has an [allocation] table."""
+    f = ctx.frames
+    if "allocation" not in f or "allocation_whatif" not in f:
+        return {}
+    al = ctx.spec.allocation or {}
+    level = al.get("yield") if al.get("target") == "yield" else None
+    return {"fig_allocation": lambda: allocation_bars(f["allocation"], f["allocation_whatif"], level)}

@@ -82,6 +82,11 @@ FIGURE_TEXT = {
                    "bootstrap half-width, and the linearised variance share of the error components beside it. ST is "
                    "a total index, not a share: each source's ST counts the interactions it takes part in, so the "
                    "ST values sum to 1 or more (the sum is in the legend); the linear shares sum to 1.",
+    "fig_allocation": "Left: every toleranced source's allocated tolerance over the study's (log scale; red: "
+                      "tightened, green: loosened; 'upper'/'lower': at a bound). Right: cost against the yield verified "
+                      "on the exact model (the smallest share of machines meeting the spec over the poses, with its "
+                      "Clopper–Pearson interval) for the study's tolerances, the top-k contributors tightened (k "
+                      "marked), the cheapest uniform scaling and the allocation; dashed: the target.",
     "fig_tolerance_stack": "Error norm at every workspace pose by the three readings of the tolerances: worst case "
                            "over the tolerance box, the paper's +t corner, the RSS stack (all linearised) and the P95 "
                            "of the exact Monte-Carlo error; poses sorted by the Monte-Carlo P95.",
@@ -130,6 +135,16 @@ GLOSSARY = {
                   "in every table and figure.",
     "P95, p_meet": "95th percentile of the error norm of the sampled machines; probability that a sampled machine "
                    "meets the spec at a pose.",
+    "yield, Clopper–Pearson bounds": "Yield: the share of machines meeting the spec at a pose. Its Clopper–Pearson "
+                                     "interval is the exact binomial confidence interval of that share from the "
+                                     "independent machines sampled; with none failing among N, a defect rate below "
+                                     "≈ 3/N cannot be resolved (the rule of three).",
+    "Cpk, percentile Cpk": "Capability of a signed error against ±spec: min(spec − μ, spec + μ) / 3σ; the percentile "
+                           "form replaces μ ± 3σ by the median and the 0.135 % / 99.865 % points (no normality "
+                           "assumed).",
+    "tolerance allocation": "The cheapest tolerances (cost a + b/t per source) meeting the target at every pose: "
+                            "optimised on the linearised model, verified and corrected by Monte-Carlo on the exact "
+                            "model (docs/allocation.md).",
     "worst case, RSS, +t sum": "Tolerance stacks of the linearised error: worst case = the largest norm over the "
                                "tolerance box; RSS = √Σ(J t)²; +t sum = every source at +t (the paper's "
                                "deterministic computation, sign-dependent).",
@@ -511,6 +526,8 @@ def _headlines(ctx) -> list[str]:
         for model, sub in c.groupby("model", sort=False):
             out.append(f"{model}: {100 * float(sub['p_meet_all_poses'].iloc[0]):.1f} % of the sampled machines meet "
                        f"the {spec.spec_mm:g} mm requirement at every pose (contributors.csv p_meet_all_poses).")
+    if _has_allocation(ctx):
+        out.append(_allocation_lines(ctx)[0])
     return out
 
 
@@ -921,8 +938,11 @@ def _sec_review(d: _Doc, ctx) -> None:
     for model, sub in rev.groupby("model", sort=False):
         w = sub[sub["worst"].astype(bool)].iloc[0]
         frac = float(con[con["model"] == model]["p_meet_all_poses"].iloc[0]) if con is not None else np.nan
+        bounds = (f"{float(w['yield_lo']):.3f} – {float(w['yield_hi']):.3f}" if "yield_lo" in w else "")
         rows.append({"model": model, "spec_mm": float(w["spec_mm"]), "worst pose": w["pose"],
-                     "p_meet at worst pose": float(w["p_meet"]), "P95 at worst pose [mm]": float(w["p95_mm"]),
+                     "p_meet at worst pose": float(w["p_meet"]),
+                     f"yield bounds ({100 * spec.conf_level:g} %, Clopper–Pearson)": bounds,
+                     "P95 at worst pose [mm]": float(w["p95_mm"]),
                      "P95 range over poses [mm]": f"{_num(sub['p95_mm'].min())} – {_num(sub['p95_mm'].max())}",
                      "mean p_meet": float(sub["p_meet"].mean()),
                      "machines meeting spec at every pose": frac})
@@ -942,6 +962,16 @@ def _sec_review(d: _Doc, ctx) -> None:
         items.append(f"<li>{_e(txt)}.</li>")
     d.add(f"<ul>{''.join(items)}</ul>")
     d.table(pd.DataFrame(rows), "design_review.csv, contributors.csv", "Design review per model.", digits=3)
+    res_line = _resolution_sentence(rev, spec.conf_level)
+    if res_line:
+        d.p(_e(res_line))
+    cap = f.get("capability")
+    if cap is not None and len(cap):
+        d.p("Capability of the signed error per position direction (capability.csv; docs/allocation.md): Cpk "
+            "assumes a normal error, the percentile Cpk (ISO 22514-2) uses the sample's own 0.135 % and 99.865 % "
+            "points. The error norm is one-sided and not normal, so it has no Cpk.")
+        d.table(_capability_rows(cap), "capability.csv (smallest over the workspace poses)",
+                "Smallest capability per model and direction.", digits=3)
     d.figure("fig_p95_map")
     if not ctx.workspace.is_map:
         d.p("The workspace is not a two-dimensional grid, so no P95 map is drawn; the per-pose values are in "
@@ -951,6 +981,29 @@ def _sec_review(d: _Doc, ctx) -> None:
         d.table(con, "contributors.csv", "Every source at the worst pose of each model.", digits=3,
                 details="Contributors at the worst pose (click to show)")
     d.table(rev, "design_review.csv", "Every pose.", digits=4, details=f"All {len(rev)} rows of design_review.csv")
+
+
+def _resolution_sentence(rev, conf: float) -> str:
+    """What the design review's sample can resolve: the rule of three on its independent machines."""
+    from kinsens.compare.capability import resolvable_defect_rate
+
+    if "n_machines" not in rev or not len(rev):
+        return ""
+    n = int(rev["n_machines"].min())
+    r = resolvable_defect_rate(n, conf)
+    return (f"The yield bounds come from {n} independent machines per pose (n_machines): with no failure among "
+            f"them the defect rate is only known to be below {r:.2g} ({1e6 * r:.0f} ppm, ≈ 3/N, the rule of three, "
+            f"at {100 * conf:g} %), so a smaller defect rate cannot be resolved by this study.")
+
+
+def _capability_rows(cap: pd.DataFrame) -> pd.DataFrame:
+    rows = []
+    for (model, o), sub in cap.groupby(["model", "direction"], sort=False):
+        i = sub["cpk"].astype(float).idxmin()
+        rows.append({"model": model, "direction": o, "spec [mm]": f"±{float(sub['spec_mm'].iloc[0]):g}",
+                     "spec kind": sub["spec_kind"].iloc[0], "smallest Cpk": float(sub["cpk"].min()),
+                     "at pose": sub.loc[i, "pose"], "smallest percentile Cpk": float(sub["cpk_percentile"].min())})
+    return pd.DataFrame(rows)
 
 
 def _sec_convergence(d: _Doc, ctx) -> None:
@@ -1017,6 +1070,7 @@ def _render_html(ctx, folder: Path, manifest: dict | None) -> tuple[str, _Doc]:
     _sec_review(d, ctx)
     _sec_convergence(d, ctx)
     _sec_calibration(d, ctx)
+    _sec_allocation(d, ctx)
     d.h(2, "Glossary", "glossary")
     d.add('<dl class="glossary">' + "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in GLOSSARY.items())
           + "</dl>")
@@ -1094,9 +1148,17 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
         L += ["", f"## Design review (spec {req}; design_review.csv, contributors.csv)", ""]
         for model, sub in c.groupby("model", sort=False):
             w = rev[(rev["model"] == model) & rev["worst"].astype(bool)].iloc[0]
+            cp = (f", {100 * spec.conf_level:g} % Clopper–Pearson {float(w['yield_lo']):.3f} – "
+                  f"{float(w['yield_hi']):.3f}" if "yield_lo" in w else "")
             L.append(f"- {model}: {100 * float(sub['p_meet_all_poses'].iloc[0]):.1f} % of machines meet the spec at "
-                     f"every pose; worst pose {w['pose']} (p_meet {float(w['p_meet']):.3f}, P95 "
+                     f"every pose; worst pose {w['pose']} (p_meet {float(w['p_meet']):.3f}{cp}, P95 "
                      f"{float(w['p95_mm']):.3f} mm).")
+        res_line = _resolution_sentence(rev, spec.conf_level)
+        if res_line:
+            L.append(f"- {res_line}")
+    if _has_allocation(ctx):
+        L += ["", f"## {ALLOCATION_TITLE} (allocation.csv, allocation_whatif.csv, allocation_iterations.csv)", ""]
+        L += [f"- {x}" for x in _allocation_lines(ctx)]
     if _has_calibration(ctx):
         L += ["", (f"## {CALIBRATION_SECTION.split('. ', 1)[1]} (identifiability.csv, calibration.csv, "
                    "calibration_verdict.csv)"), ""]
@@ -1168,7 +1230,8 @@ NOT_IDENTIFIABLE = ("redundant", "base-confounded", "invisible")
 def report_sections(ctx) -> tuple:
     """The section headings of this study's report: :data:`SECTIONS`, and the calibration section when the
     study has a ``[calibration]`` table (its frames exist)."""
-    return SECTIONS + ((CALIBRATION_SECTION,) if _has_calibration(ctx) else ())
+    out = SECTIONS + ((CALIBRATION_SECTION,) if _has_calibration(ctx) else ())
+    return out + ((_allocation_heading(out),) if _has_allocation(ctx) else ())
 
 
 def _has_calibration(ctx) -> bool:
@@ -1512,3 +1575,109 @@ def _sec_calibration(d: _Doc, ctx) -> None:
                 "model).")
     v = f["calibration_verdict"]
     d.table(v, "calibration_verdict.csv", "Every source.", details=f"All {len(v)} rows of calibration_verdict.csv")
+
+
+# --------------------------------------------------------------------------- #
+# tolerance allocation ([allocation], docs/allocation.md)
+# --------------------------------------------------------------------------- #
+ALLOCATION_TITLE = "Tolerance allocation: the cheapest tolerances that meet the spec"
+ALLOCATION_FRAMES = ("allocation", "allocation_whatif", "allocation_iterations")
+
+
+def _has_allocation(ctx) -> bool:
+    return all(k in ctx.frames and len(ctx.frames[k]) for k in ALLOCATION_FRAMES)
+
+
+def _allocation_heading(before: tuple) -> str:
+    """Numbered after every other section of this report."""
+    return f"{len(before) + 1}. {ALLOCATION_TITLE}"
+
+
+def _target_text(spec) -> str:
+    al = spec.allocation or {}
+    if al.get("target") == "yield":
+        return f"at least {100 * al['yield']:g} % of the machines meet {spec.spec_mm:g} mm at every workspace pose"
+    return f"the P95 of the error norm is at most {spec.spec_mm:g} mm at every workspace pose"
+
+
+def _allocation_lines(ctx) -> list[str]:
+    """Plain sentences: the answer, cost before/after, the verified yield with its bounds, what moved."""
+    f, spec = ctx.frames, ctx.spec
+    res = next((v for k, v in ctx.results.items() if k[0] == "allocation"), None)
+    w = f["allocation_whatif"].set_index("scenario")
+    a = f["allocation"]
+    model = a["model"].iloc[0]
+    conf = f"{100 * spec.conf_level:g} %"
+    al, ini = w.loc["allocated"], w.loc["initial"]
+    n = int(spec.allocation["mc_samples"]) if not ctx.quick else min(int(spec.allocation["mc_samples"]), 512)
+    status = res.status if res is not None else ("met" if bool(al["met"]) else "not met")
+    out = []
+    if bool(al["met"]):
+        out.append(f"Target: {_target_text(spec)} ({model} model, {n} machines through the exact kinematics). The "
+                   f"cheapest tolerances found meet it ({status}): cost {float(al['cost']):.4g} against "
+                   f"{float(ini['cost']):.4g} for the study's tolerances "
+                   f"({100 * (float(al['cost']) / float(ini['cost']) - 1):+.1f} %); verified yield "
+                   f"{100 * float(al['yield']):.2f} % at the pose where it is lowest ({conf} Clopper–Pearson "
+                   f"{100 * float(al['yield_lo']):.2f} – {100 * float(al['yield_hi']):.2f} %), "
+                   f"{100 * float(al['yield_all_poses']):.2f} % of the machines meet the spec at every pose, largest "
+                   f"P95 {float(al['p95_max_mm']):.3f} mm (allocation_whatif.csv).")
+    else:
+        out.append(f"Target: {_target_text(spec)} ({model} model). NOT MET: {status}; the best set tried reaches a "
+                   f"yield of {100 * float(al['yield']):.2f} % ({conf} Clopper–Pearson "
+                   f"{100 * float(al['yield_lo']):.2f} – {100 * float(al['yield_hi']):.2f} %) at cost "
+                   f"{float(al['cost']):.4g} (allocation_iterations.csv). Loosen the spec, widen min_factor, or "
+                   "raise max_iterations.")
+    out.append(f"The study's tolerances: yield {100 * float(ini['yield']):.2f} % ({conf} Clopper–Pearson "
+               f"{100 * float(ini['yield_lo']):.2f} – {100 * float(ini['yield_hi']):.2f} %), "
+               + ("meeting" if bool(ini["met"]) else "missing") + " the target.")
+    act = a[a["bound"] != "fixed"]
+    act = act.assign(_f=act["factor"].astype(float).round(6))  # equal factors: by source name
+    tight = act[act["factor"] < 1].sort_values(["_f", "source"])
+    loose = act[act["factor"] > 1].sort_values(["_f", "source"], ascending=[False, True])
+    if len(tight):
+        out.append("Tighten " + ", ".join(f"{r.source} to {r.tolerance_after:.3g} {r.unit} (×{r.factor:.2f})"
+                                          for r in tight.itertuples()) + " (allocation.csv).")
+    if len(loose):
+        out.append("Loosen " + ", ".join(f"{r.source} to {r.tolerance_after:.3g} {r.unit} (×{r.factor:.2f}"
+                                         + (", at max_factor" if r.bound == "upper" else "") + ")"
+                                         for r in loose.itertuples()) + ".")
+    if "uniform" in w.index and bool(w.loc["uniform", "met"]):
+        u = w.loc["uniform"]
+        out.append(f"Scaling every tolerance by the same factor ({float(u['factor']):.3f}) meets the target at cost "
+                   f"{float(u['cost']):.4g}; the allocation costs {100 * (1 - float(al['cost']) / float(u['cost'])):.1f} "
+                   "% less.")
+    top = f["allocation_whatif"]
+    top = top[(top["scenario"] == "top_k") & top["met"].astype(bool)]
+    if len(top):
+        r = top.iloc[0]
+        out.append(f"What-if: dividing the top {int(r['k'])} contributors ({r['sources']}) by "
+                   f"{1 / float(r['factor']):g} meets the target at cost {float(r['cost']):.4g} (yield "
+                   f"{100 * float(r['yield']):.2f} %).")
+    it = f["allocation_iterations"]
+    out.append(f"{len(it)} iteration(s) of optimising on the linearised model and verifying on the exact one "
+               "(allocation_iterations.csv).")
+    return out
+
+
+def _sec_allocation(d: _Doc, ctx) -> None:
+    if not _has_allocation(ctx):
+        return
+    heading = report_sections(ctx)[-1]
+    d.h(2, heading, f"s{heading.split('.', 1)[0]}")
+    lines = _allocation_lines(ctx)
+    d.p(_e(lines[0]))
+    d.add("<ul>" + "".join(f"<li>{_e(x)}</li>" for x in lines[1:]) + "</ul>")
+    d.p("Cost model a + b/t per source (t in mm or deg). Optimised on the linearised model (a normal approximation "
+        "of the error quantile at every pose, a convex problem solved by SciPy's SLSQP), then verified by "
+        "Monte-Carlo through the exact kinematics on machines drawn once from the study seed, and the linear limit "
+        "corrected by the observed shortfall until the verification holds (docs/allocation.md).")
+    d.figure("fig_allocation")
+    f = ctx.frames
+    cols = ["source", "unit", "tolerance_before", "tolerance_after", "factor", "bound", "cost_share_before",
+            "cost_share_after", "contribution_before", "contribution_after"]
+    d.table(f["allocation"][cols], "allocation.csv", "Tolerances, cost shares and linearised contributions at the "
+            "worst pose, before and after.", digits=3)
+    d.table(f["allocation_whatif"].drop(columns=["model"]), "allocation_whatif.csv",
+            "Every scenario verified on the same machines of the exact model.", digits=4)
+    d.table(f["allocation_iterations"].drop(columns=["model"]), "allocation_iterations.csv",
+            "The iterations.", digits=4, details="Iterations (click to show)")
