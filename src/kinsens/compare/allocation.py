@@ -161,12 +161,14 @@ class Verification:
     all_meet: float  # share of machines meeting the spec at every pose
     n: int
     met: bool
-    worst: int  # kinsens.compare.worst: largest P95
-    binding: int  # the pose of the largest q (the one the target is decided at)
+    worst: int  # kinsens.compare.worst: largest P95 (of these machines)
+    binding: int  # the pose of the largest q (where the target is decided; the rescaling uses its q)
+    labels: tuple = ()
 
     @property
     def yield_min(self) -> float:
-        return float(self.p_meet[self.binding])
+        """The smallest share of machines meeting the spec over the poses."""
+        return float(np.min(self.p_meet))
 
     def yield_bounds(self, conf: float) -> tuple[float, float]:
         return clopper_pearson(round(self.yield_min * self.n), self.n, conf)
@@ -209,7 +211,7 @@ def verify(mech, model, q, labels, X0, t0, t, settings: AllocationSettings, n_jo
         else bool(np.all(stat <= settings.spec_mm))
     binding = int(np.lexsort((np.asarray([str(x) for x in labels]), p_meet, -stat))[0])
     return Verification(t.copy(), p_meet, p95, stat, float(meets.all(axis=0).mean()), norm.shape[1], met,
-                        worst_index(p95, p_meet, labels), binding)
+                        worst_index(p95, p_meet, labels), binding, tuple(str(x) for x in labels))
 
 
 @dataclass
@@ -253,6 +255,7 @@ def allocate(mech, model, q, labels, J, tolerances, settings: AllocationSettings
     n_jobs, backend : joblib settings of the exact evaluations (chunks of poses; the same numbers for any).
     """
     from kinsens.seeds import as_generator
+
     s = settings
     conv = np.array([tl.to_internal for tl in tolerances.items])  # file unit -> internal
     t0_int = tolerances.t
@@ -298,7 +301,10 @@ def allocate(mech, model, q, labels, J, tolerances, settings: AllocationSettings
             break
         if v.met and v.q[v.binding] >= (1.0 - BAND) * s.spec_mm:
             break
-        if not np.isfinite(v.q[v.binding]) or v.q[v.binding] <= 0:
+        if not np.isfinite(v.q[v.binding]):
+            status = "not met: too many machines cannot assemble (their error is undefined)"
+            break
+        if v.q[v.binding] <= 0:  # no error at all: nothing to rescale
             break
         limit *= (1.0 - BAND / 2) * s.spec_mm / float(v.q[v.binding])
     if best is not None:
@@ -333,7 +339,8 @@ def _allocation_frame(model, tolerances, t0, t1, lo, hi, s, active, Jp, cs, init
         "factor": np.where(active, t1 / np.where(active, t0, 1.0), np.nan), "bound": bound,
         "a": np.where(active, s.a, np.nan), "b": np.where(active, s.b, np.nan),
         "cost_before": cb, "cost_after": ca, "cost_share_before": cb / cb.sum(), "cost_share_after": ca / ca.sum(),
-        "contribution_before": before, "contribution_after": after})
+        "contribution_before": before, "contribution_after": after,
+        "worst_pose_before": init.labels[init.worst], "worst_pose_after": final.labels[final.worst]})
 
 
 def _whatif(model, names, check, init, final, t0, lo, hi, active, Jp, cs, s) -> pd.DataFrame:

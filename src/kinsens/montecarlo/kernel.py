@@ -88,12 +88,13 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
             res["rot_p95"] = np.percentile(rn, 95, axis=1)
             res["rot_max"] = rn.max(axis=1)
     # signed error of every position direction (capability): mean, std and the percentiles of ISO 22514-2
-    ep = np.where(ok[None], e[rows[0]], np.nan)  # (K, P, n)
+    ep = e[rows[0]] if ok.all() else np.where(ok[None], e[rows[0]], np.nan)  # (K, P, n)
+    pct = np.percentile if ok.all() else np.nanpercentile  # nanpercentile loops over the slices: only if needed
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a pose where every machine failed: NaN
         res["dir_mean"] = np.nanmean(ep, axis=2).T  # (P, K)
         res["dir_std"] = np.nanstd(ep, axis=2, ddof=1).T
-        res["dir_pct"] = np.nanpercentile(ep, CAPABILITY_PERCENTILES, axis=2).transpose(2, 1, 0)  # (P, K, 3)
+        res["dir_pct"] = pct(ep, CAPABILITY_PERCENTILES, axis=2).transpose(2, 1, 0)  # (P, K, 3)
     if cfg.spec_mm is not None or cfg.spec_arcsec is not None:
         meets = ok.copy()
         if cfg.spec_mm is not None:

@@ -1675,8 +1675,10 @@ def _sec_allocation(d: _Doc, ctx) -> None:
     f = ctx.frames
     cols = ["source", "unit", "tolerance_before", "tolerance_after", "factor", "bound", "cost_share_before",
             "cost_share_after", "contribution_before", "contribution_after"]
-    d.table(f["allocation"][cols], "allocation.csv", "Tolerances, cost shares and linearised contributions at the "
-            "worst pose, before and after.", digits=3)
+    a = f["allocation"]
+    d.table(a[cols], "allocation.csv", "Tolerances, cost shares and linearised contributions at the worst pose of "
+            f"the allocation's machines ({a['worst_pose_before'].iloc[0]} before, {a['worst_pose_after'].iloc[0]} "
+            "after), before and after.", digits=3)
     d.table(f["allocation_whatif"].drop(columns=["model"]), "allocation_whatif.csv",
             "Every scenario verified on the same machines of the exact model.", digits=4)
     d.table(f["allocation_iterations"].drop(columns=["model"]), "allocation_iterations.csv",
