@@ -236,3 +236,11 @@ def test_report_answers_with_the_cheapest_tolerances(small, tmp_path):
     assert f"{100 * w.loc['allocated', 'yield_lo']:.2f} – {100 * w.loc['allocated', 'yield_hi']:.2f} %" in line
     for name in ("allocation.csv", "allocation_whatif.csv", "allocation_iterations.csv"):
         assert (out / name).is_file() and name in page
+
+
+def test_study_takes_the_optional_tables_as_keywords():
+    with pytest.raises(StudyError, match=r"The 'calibration\['measure'\]' argument of kinsens.Study must be one of"):
+        kinsens.Study(mechanism={"type": "par2"}, workspace={"x": [-175.0, 175.0], "z": [485.0, 635.0],
+                                                             "grid": [3, 2]},
+                      tolerances={"linear": 0.1, "angular": 0.1}, calibration={"measure": "bogus"})
+    assert _study().spec.allocation["sources"] == {"phi11": {"b": 2.0}}
