@@ -38,7 +38,7 @@ def small():
 # --------------------------------------------------------------------------- #
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_closed_form_of_reciprocal_cost_under_an_rss_limit(seed):
-    """min Σ b_j/t_j s.t. Σ J_j² σ_j² <= L² (σ = t/√3): t_j ∝ (b_j / J_j²)^(1/3), by the Lagrange condition."""
+    """min Σ b_j/t_j s.t. Σ J_j² σ_j² <= L² (σ = t/√3): t_j ∝ (b_j / J_j²)^(1/3) (the Lagrange condition)."""
     rng = np.random.default_rng(seed)
     n = 7
     J, b, L = rng.uniform(0.1, 3.0, n), rng.uniform(0.2, 5.0, n), 0.4

@@ -191,7 +191,8 @@ def _norms(mech, model, q, X, n_jobs, backend="loky"):
     else:
         from joblib import Parallel, delayed
 
-        parts = Parallel(n_jobs=n_jobs, backend=backend)(delayed(exact_position_norm)(mech, model, q[c], X) for c in chunks)
+        parts = Parallel(n_jobs=n_jobs, backend=backend)(
+            delayed(exact_position_norm)(mech, model, q[c], X) for c in chunks)
         parts = [p[0] for p in parts]
     return np.concatenate(parts, axis=0)
 

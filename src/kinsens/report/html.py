@@ -1643,9 +1643,9 @@ def _allocation_lines(ctx) -> list[str]:
                                          for r in loose.itertuples()) + ".")
     if "uniform" in w.index and bool(w.loc["uniform", "met"]):
         u = w.loc["uniform"]
+        saving = 100 * (1 - float(al["cost"]) / float(u["cost"]))
         out.append(f"Scaling every tolerance by the same factor ({float(u['factor']):.3f}) meets the target at cost "
-                   f"{float(u['cost']):.4g}; the allocation costs {100 * (1 - float(al['cost']) / float(u['cost'])):.1f} "
-                   "% less.")
+                   f"{float(u['cost']):.4g}; the allocation costs {saving:.1f} % less.")
     top = f["allocation_whatif"]
     top = top[(top["scenario"] == "top_k") & top["met"].astype(bool)]
     if len(top):

@@ -735,7 +735,8 @@ def _allocation(al: _Section, mech, models, tolerances, spec_mm, spec_arcsec, di
 
 
 def allocation_arrays(al: dict, names) -> dict:
-    """The [allocation] cost and bounds per source (in ``names`` order): ``a``, ``b``, ``min_factor``, ``max_factor``."""
+    """The [allocation] cost and bounds per source, in ``names`` order: ``a``, ``b``, ``min_factor``,
+    ``max_factor``."""
     return {key: np.array([float(al["sources"].get(n, {}).get(key, al[key])) for n in names])
             for key in ALLOCATION_SOURCE_KEYS}
 
