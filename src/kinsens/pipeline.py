@@ -130,7 +130,7 @@ class Study:
         ``[mechanism]`` table as a dict (``{"type": "par2", "La": 400.0, ...}``).
     workspace, tolerances : dict
         The ``[workspace]`` and ``[tolerances]`` tables (mm, deg).
-    points, analysis, design, run : dict, optional
+    points, analysis, design, run, robustness : dict, optional
         The other tables of a study file; defaults as in a file.
     name : str
         Names the output folder when written by the CLI.
@@ -142,7 +142,7 @@ class Study:
 
     def __init__(self, *, mechanism, workspace: dict, tolerances: dict, points: dict | None = None,
                  analysis: dict | None = None, design: dict | None = None, run: dict | None = None,
-                 name: str = "study", seed: int = 0, description: str = ""):
+                 name: str = "study", seed: int = 0, description: str = "", robustness: dict | None = None):
         from kinsens.study.spec import spec_from_table
 
         instance = None
@@ -150,7 +150,8 @@ class Study:
             instance, mechanism = mechanism, {"type": mechanism.name}
         raw = {"study": {"name": name, "seed": seed, "description": description}, "mechanism": mechanism,
                "workspace": workspace, "tolerances": tolerances}
-        for key, table in (("points", points), ("analysis", analysis), ("design", design), ("run", run)):
+        for key, table in (("points", points), ("analysis", analysis), ("design", design), ("run", run),
+                           ("robustness", robustness)):
             if table is not None:
                 raw[key] = table
         text = json.dumps(raw, indent=1, sort_keys=True, default=repr)
@@ -301,6 +302,11 @@ def _compare(ctx: StudyResult) -> None:
     groups_out = getattr(mech, "output_groups", None) or ()
     pos = next((g.outputs for g in groups_out if g.unit == "mm"), tuple(mech.outputs))
     rows = [k for k, o in enumerate(mech.outputs) if o in pos]  # position outputs (mm) only
+    if mech.name == "par2":  # the paper's claims about its Figs. 6-9 (compare/claims.py)
+        from kinsens.compare.claims import applies, check_claims
+
+        if applies(ctx.frames["indices"]):
+            ctx.frames["claims"] = check_claims(ctx.frames["indices"])
     ctx.frames["tolerance_stack"] = pd.concat(
         [tolerance_stack(ctx.results[("indices", m)].J[:, rows, :], ctx.tolerances.t, ctx.workspace.labels,
                          [mech.outputs[k] for k in rows], m, None if err is None else err[err["model"] == m])
@@ -443,6 +449,123 @@ def _calibration(ctx: StudyResult, cal: dict) -> None:
         ctx.frames["calibration_sweep"] = first(sweep, ["model"])
 
 
+def _check_fig14_setting(ctx: StudyResult) -> None:
+    """``fig14_tolerance`` compares with the paper's Fig. 14: only meaningful in the paper's setting (bar geometry)."""
+    from kinsens.compare.findings import paper_setting
+
+    claimed = [s for s, v in zip(ctx.mechanism.source_names, ctx.vital_mask) if v]
+    _, diffs = paper_setting(ctx.mechanism, ctx.spec, ctx.tolerances, claimed)
+    diffs = [d for d in diffs if not d.startswith("geometry")]
+    if diffs:
+        raise StudyError(ctx.spec.path, "robustness", "applies to the paper's setting, which Fig. 14 is about; this "
+                         f"study differs: {'; '.join(diffs)}.", key="fig14_tolerance")
+
+
+def _robustness(ctx: StudyResult, cfg: MCConfig) -> None:
+    """The headline conclusions over plausible geometries (docs/robustness.md): robustness.csv and its summary.
+
+    Every geometry is the study itself on a rebuilt mechanism, run by the same
+    stages at the reduced ``[robustness] samples`` (Sobol only, no convergence,
+    no calibration) and judged by the checks of
+    :data:`kinsens.compare.robustness.CONCLUSIONS`. Geometries are drawn from the
+    study seed's ``robustness`` slot; the Monte-Carlo of every geometry uses the
+    study seed, so its machines are the same relative errors at every geometry.
+    """
+    from kinsens.compare import robustness as rb
+    from kinsens.montecarlo.driver import Progress
+
+    spec, ro = ctx.spec, ctx.spec.robustness
+    n = min(ro["samples"], cfg.samples)  # --quick / --samples cap it too
+    sub_cfg = dataclasses.replace(cfg, samples=n, convergence=False, progress=False, spec_mm=None, spec_arcsec=None)
+    tol, n14 = ro["fig14_tolerance"], ro["fig14_geometries"]
+    claimed = [s for s, v in zip(ctx.mechanism.source_names, ctx.vital_mask) if v]
+    ref = rb.reference(ctx.frames)
+    nominal_geo = {k: float(spec.mechanism_kwargs[k]) for k in ro["ranges"]}
+    rng = np.random.default_rng(study_seeds(spec.seed)["robustness"])
+
+    def sub_spec(geo):
+        return dataclasses.replace(spec, mechanism_kwargs={**spec.mechanism_kwargs, **geo}, mechanism=None,
+                                   methods=("sobol",), samples=n, mc_samples=max(16, n), convergence=False,
+                                   calibration=None, robustness=None, spec_mm=None, spec_arcsec=None)
+
+    def row(label, kind, geo):
+        return {"geometry": label, "kind": kind, "status": "ok", "note": ""} | {f"param_{k}": geo[k] for k in geo}
+
+    def fig14(r, frames):
+        nums = rb.fig14_numbers(frames)
+        if nums is not None:
+            r.update(fig14_baseline_mm=nums[0], fig14_vital_pct=nums[1], fig14_others_pct=nums[2])
+        r["reproduces_fig14"] = "n/a" if tol is None or nums is None else \
+            "yes" if rb.reproduces_fig14(nums, tol) else "no"
+
+    def run(label, kind, geo):
+        r = row(label, kind, geo)
+        try:
+            res = _compute(sub_spec(geo), sub_cfg, time.perf_counter(), quick=False, scheduler=None)
+        except StudyError as exc:  # the mechanism cannot be built or its workspace is not reachable
+            r.update(status="failed", note=str(exc))
+            r.update({f"holds_{c.id}": "n/a" for c in rb.CONCLUSIONS}, reproduces_fig14="n/a")
+            return r
+        fig14(r, res.frames)
+        vs = rb.vital_set(res.frames, rb.EXACT, rb.MC_METHOD)
+        r["closed_loop_vital_set"] = ",".join(vs) if vs is not None else ""
+        mc = res.frames["precision_design"]
+        mc = mc[(mc["model"] == rb.EXACT) & (mc["evaluation"] == "monte-carlo")].set_index("scenario")
+        if len(mc):
+            r.update(closed_loop_mc_baseline_mm=float(mc.loc["baseline", "mean_error_mm"]),
+                     closed_loop_mc_vital_pct=float(mc.loc["vital_reduced", "improvement_pct"]),
+                     closed_loop_mc_others_pct=float(mc.loc["nonvital_reduced", "improvement_pct"]))
+        r.update({f"holds_{k}": v for k, v in rb.outcomes(res.frames, ref, tol).items()})
+        return r
+
+    def reproduces(geo):
+        """The cheap check of a candidate: the deterministic Fig. 14 only (the prepare and design stages)."""
+        try:
+            c = prepare(sub_spec(geo))
+        except StudyError:
+            return False, {}
+        _deterministic(c)
+        c.vital_mask = _vital(c)
+        _design(c, monte_carlo=False, n_samples=0)
+        nums = rb.fig14_numbers(c.frames)
+        return nums is not None and rb.reproduces_fig14(nums, tol), c.frames
+
+    total = 1 + ro["geometries"] + (n14 or 0)
+    progress = Progress(total, "robustness (geometries)", cfg.progress)
+    rows = [run("nominal", "nominal", nominal_geo)]
+    progress.step(1)
+    for i, geo in enumerate(rb.sample_geometries(nominal_geo, ro["ranges"], ro["geometries"], rng)):
+        rows.append(run(f"g{i + 1}", "sampled", geo))
+        progress.step(1)
+    if n14:  # a second set: further draws kept only if they reproduce Fig. 14 (at most 50 candidates per geometry)
+        have = sum(r["reproduces_fig14"] == "yes" and r["kind"] == "sampled" for r in rows)
+        for j in range(50 * n14):
+            if have >= n14:
+                break
+            geo = rb.sample_geometries(nominal_geo, ro["ranges"], 1, rng)[0]
+            ok, frames = reproduces(geo)
+            label = f"c{j + 1}"
+            if ok:
+                rows.append(run(label, "fig14", geo))
+                have += rows[-1]["reproduces_fig14"] == "yes"
+                progress.step(1)
+            else:
+                r = row(label, "fig14", geo)
+                r.update(status="not-run", note="does not reproduce Fig. 14: only its deterministic design ran")
+                fig14(r, frames)
+                r.update({f"holds_{c.id}": "n/a" for c in rb.CONCLUSIONS})
+                rows.append(r)
+        progress.step(total - progress.done)
+    table = pd.DataFrame(rows)
+    lead = ["geometry", "kind", "status", "note"] + [f"param_{k}" for k in nominal_geo]
+    rest = ["fig14_baseline_mm", "fig14_vital_pct", "fig14_others_pct", "reproduces_fig14", "closed_loop_vital_set",
+            "closed_loop_mc_baseline_mm", "closed_loop_mc_vital_pct", "closed_loop_mc_others_pct"]
+    table = table.reindex(columns=lead + rest + [f"holds_{c.id}" for c in rb.CONCLUSIONS])
+    ctx.frames["robustness"] = table
+    nominal = rb.outcomes(ctx.frames, ref, tol)
+    ctx.frames["robustness_summary"] = rb.summary(table, nominal, ref, claimed, tol, spec.conf_level)
+
+
 def _dask_client(scheduler):
     try:
         from dask.distributed import Client
@@ -520,6 +643,8 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
     with _Stage(timings, "deterministic"):
         _deterministic(ctx)
         ctx.vital_mask = _vital(ctx)
+    if spec.robustness and spec.robustness["fig14_tolerance"] is not None:  # refused before the long stages
+        _check_fig14_setting(ctx)
     if spec.calibration:  # before the long stages: a measurement set too small is refused within seconds
         with _Stage(timings, "calibration"):
             _calibration(ctx, spec.calibration)
@@ -535,6 +660,14 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
                     client.close()
     with _Stage(timings, "compare"):
         _compare(ctx)
+    if spec.robustness:
+        with _Stage(timings, "robustness"):
+            client = _dask_client(scheduler or spec.scheduler) if cfg.backend == "dask" else None
+            try:
+                _robustness(ctx, cfg)
+            finally:
+                if client is not None:
+                    client.close()
     ctx.wall_time_s = time.perf_counter() - t0
     return ctx
 

@@ -59,6 +59,7 @@ _SCHEMA = {
                  "morris_levels", "trajectories", "convergence"},
     "design": {"vital", "vital_k", "vital_share", "reduce_factor", "spec_mm", "spec_arcsec", "mc_samples"},
     "calibration": {"measure", "poses", "noise_mm", "noise_arcsec", "sweep_poses", "sweep_noise"},
+    "robustness": {"geometries", "spread", "ranges", "fig14_tolerance", "fig14_geometries", "samples"},
     "run": {"n_jobs", "backend", "scheduler", "chunk_poses"},
 }
 _REQUIRED = ("study", "mechanism", "workspace", "tolerances")
@@ -97,6 +98,10 @@ BOUNDS = {
     ("calibration", "noise_mm"): (0.0, 10.0),         # > 0
     ("calibration", "noise_arcsec"): (0.0, 36000.0),  # > 0
     ("tolerances", "k"): (1.0, 10.0),
+    ("robustness", "geometries"): (1, 1000),          # each one a reduced study
+    ("robustness", "fig14_geometries"): (1, 1000),
+    ("robustness", "spread"): (0.0, 0.5),             # relative, per geometric parameter
+    ("robustness", "fig14_tolerance"): (0.0, 1.0),    # > 0, relative
     ("workspace", "poses"): (1, MAX_POSES),           # grid nodes or samples
     ("points", "samples"): (1, MAX_POINTS),
     ("run", "n_jobs"): (-1024, 1024),                 # non-zero; capped at the core count for local backends
@@ -150,6 +155,8 @@ class StudySpec:
     calibration: dict | None = None
     #: share of the total score that a variance-based method's vital set holds
     vital_share: float = 0.9
+    #: the validated [robustness] table, or None (docs/robustness.md)
+    robustness: dict | None = None
 
     @property
     def sha256(self) -> str:
@@ -473,6 +480,8 @@ def spec_from_table(raw: dict, path, text: str, *, mechanism=None) -> StudySpec:
         raise de.err("spec_arcsec", f"applies to mechanisms with orientation outputs; '{kind}' has position only.")
     mc_samples = de.get("mc_samples", 4096, kind="int", check=_bound("design", "mc_samples"))
     calibration = _calibration(S("calibration"), mech) if "calibration" in raw else None
+    robustness = _robustness(S("robustness"), raw["mechanism"], kind, methods, models) \
+        if "robustness" in raw else None
 
     ru = S("run")
     n_jobs = ru.get("n_jobs", -1, kind="int", check=_n_jobs)
@@ -491,7 +500,8 @@ def spec_from_table(raw: dict, path, text: str, *, mechanism=None) -> StudySpec:
                      morris_levels=morris_levels, trajectories=trajectories, convergence=convergence, vital=vital, vital_k=vital_k,
                      reduce_factor=reduce_factor, spec_mm=spec_mm, mc_samples=mc_samples, n_jobs=n_jobs,
                      backend=backend, scheduler=scheduler, chunk_poses=chunk_poses, mechanism=mechanism,
-                     spec_arcsec=spec_arcsec, calibration=calibration, vital_share=vital_share)
+                     spec_arcsec=spec_arcsec, calibration=calibration, vital_share=vital_share,
+                     robustness=robustness)
     return spec
 
 
@@ -634,6 +644,49 @@ def _calibration(ca: _Section, mech) -> dict:
         out["sweep_noise"] = [float(a) for a in sn] if sn is not None else [0.5, 1.0, 2.0]
     elif sn is not None:
         raise ca.err("sweep_noise", "applies together with sweep_poses.")
+    return out
+
+
+def _robustness(ro: _Section, table: dict, kind: str, methods, models) -> dict:
+    """The [robustness] table (docs/robustness.md): which geometries, how many, at which N."""
+    geometric = [k for k, v in table.items() if k != "type" and _finite_real(v)]
+    if "sobol" not in methods:
+        raise StudyError(ro.path, "robustness", "needs 'sobol' in [analysis] methods: its Monte-Carlo verdict is "
+                         "the total Sobol index of the exact error.")
+    out = {"geometries": ro.get("geometries", 32, kind="int", check=_bound("robustness", "geometries")),
+           "samples": ro.get("samples", 256, kind="int", check=lambda v: (
+               16 <= v <= MAX_SAMPLES and not v & (v - 1), f"a power of 2 in [16, {MAX_SAMPLES}] (2^4 to 2^20)"))}
+    spread = ro.get("spread", None, kind="number", check=_bound("robustness", "spread", integer=False))
+    ranges = ro.get("ranges", {}, kind=None)
+    if not isinstance(ranges, dict):
+        raise ro.err("ranges", f"must be a table {{key = [min, max]}} of [mechanism] numbers. Got {_show(ranges)} "
+                     "instead.")
+    for key, v in ranges.items():
+        if key not in geometric:
+            raise ro.err("ranges", f"names {key!r}, which is not a number of the [mechanism] table. Allowed: "
+                         f"{', '.join(geometric) or 'none (the table gives no number)'}.")
+        ok, what = _pair(v)
+        if not ok:
+            raise ro.err("ranges", f"gives {key} = {_show(v)}; it must be {what}.")
+    if spread is None:
+        spread = 0.0 if ranges else 0.1
+    box = {k: tuple(float(a) for a in ranges[k]) if k in ranges else
+           tuple(sorted((float(table[k]) * (1 - spread), float(table[k]) * (1 + spread)))) for k in geometric}
+    box = {k: v for k, v in box.items() if v[0] < v[1]}
+    if not box:
+        raise StudyError(ro.path, "robustness", "varies nothing: give spread > 0 or ranges, over the numbers of the "
+                         f"[mechanism] table ({', '.join(geometric) or 'it gives none'}).")
+    out["ranges"] = box
+    tol = ro.get("fig14_tolerance", None, kind="number",
+                 check=_bound("robustness", "fig14_tolerance", integer=False, lo_open=True))
+    if tol is not None and (kind != "par2" or "chain-sum" not in models):
+        raise ro.err("fig14_tolerance", "applies to the par2 mechanism with the chain-sum model (the paper's Fig. 14 "
+                     "is about them).")
+    out["fig14_tolerance"] = tol
+    n14 = ro.get("fig14_geometries", None, kind="int", check=_bound("robustness", "fig14_geometries"))
+    if n14 is not None and tol is None:
+        raise ro.err("fig14_geometries", "applies together with fig14_tolerance.")
+    out["fig14_geometries"] = n14
     return out
 
 
