@@ -273,8 +273,11 @@ def _vital(ctx: StudyResult) -> np.ndarray:
     return np.isin(names, chosen)
 
 
-def _compare(ctx: StudyResult) -> None:
-    """Rankings, agreement, vital sets and verdict, (with spec_mm) the design review, and the tolerance stack."""
+def _compare(ctx: StudyResult, light: bool = False) -> None:
+    """Rankings, agreement, vital sets and verdict, (with spec_mm) the design review, and the tolerance stack.
+
+    ``light``: rankings, vital sets and verdict only (the robustness stage's reruns judge nothing else).
+    """
     spec, mech = ctx.spec, ctx.mechanism
     groups = dict(zip(mech.source_names, mech.groups))
     joint = mech.output_groups[0].joint  # the position group's joint target (xz, xyz)
@@ -282,7 +285,8 @@ def _compare(ctx: StudyResult) -> None:
     ranked = rankings(scores, groups)
     ctx.frames["ranking"] = ranked
     claimed = [n for n, v in zip(mech.source_names, ctx.vital_mask) if v]
-    ctx.frames["agreement"] = agreement(ranked[["model", "method", "source", "score", "conf"]], len(claimed))
+    if not light:
+        ctx.frames["agreement"] = agreement(ranked[["model", "method", "source", "score", "conf"]], len(claimed))
     # G/VG: top k_g per unit group; every other method: the smallest set holding vital_share of its total
     from kinsens.compare.scores import VITAL_SHARE, vital_sets
 
@@ -290,6 +294,8 @@ def _compare(ctx: StudyResult) -> None:
     members = vital_sets(ranked, claimed, groups, share)
     ctx.frames["vital_sets"] = members
     ctx.frames["verdict"] = vital_verdict(ranked, claimed, groups, share, members=members)
+    if light:
+        return
     mc = {m: ctx.results[("mc", m, "workspace")] for m in spec.models if ("mc", m, "workspace") in ctx.results}
     if spec.spec_mm is not None and mc:
         review, contrib = design_review(mc, spec.spec_mm)
@@ -501,7 +507,7 @@ def _robustness(ctx: StudyResult, cfg: MCConfig) -> None:
     def run(label, kind, geo):
         r = row(label, kind, geo)
         try:
-            res = _compute(sub_spec(geo), sub_cfg, time.perf_counter(), quick=False, scheduler=None)
+            res = _compute(sub_spec(geo), sub_cfg, time.perf_counter(), quick=False, scheduler=None, light=True)
         except StudyError as exc:  # the mechanism cannot be built or its workspace is not reachable
             r.update(status="failed", note=str(exc))
             r.update({f"holds_{c.id}": "n/a" for c in rb.CONCLUSIONS}, reproduces_fig14="n/a")
@@ -633,7 +639,8 @@ class _Stage:
         self.timings[self.name] = self.timings.get(self.name, 0.0) + time.perf_counter() - self.t0
 
 
-def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoint=None) -> StudyResult:
+def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoint=None,
+             light: bool = False) -> StudyResult:
     timings: dict = {}
     with _Stage(timings, "prepare"):
         ctx = prepare(spec)
@@ -659,7 +666,7 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
                 if client is not None:
                     client.close()
     with _Stage(timings, "compare"):
-        _compare(ctx)
+        _compare(ctx, light)
     if spec.robustness:
         with _Stage(timings, "robustness"):
             client = _dask_client(scheduler or spec.scheduler) if cfg.backend == "dask" else None
