@@ -1,5 +1,6 @@
 """[robustness]: the headline conclusions over a set of geometries (kinsens.compare.robustness, pipeline stage)."""
 
+import html
 from pathlib import Path
 
 import numpy as np
@@ -136,3 +137,21 @@ def test_clopper_pearson_equals_scipys_exact_interval(k, n):
     if k == 0:  # closed form: the upper bound solves (1 - p)^n = alpha / 2
         assert hi == pytest.approx(1 - 0.025 ** (1 / n), rel=1e-12)
     assert np.isnan(clopper_pearson(0, 0, 0.95)).all()
+
+
+def test_sweep_report_follows_the_schema_and_says_it_in_words(sweep, tmp_path):
+    from .test_schema import test_report_follows_the_schema
+
+    from kinsens.report.html import CLAIMS_TITLE, ROBUSTNESS_TITLE, SECTIONS, report_sections
+
+    out = sweep.write(tmp_path / "r", figures=False)
+    test_report_follows_the_schema(out)  # every new file and column is defined in docs/outputs.md
+    assert report_sections(sweep) == SECTIONS + (f"9. {CLAIMS_TITLE}", f"10. {ROBUSTNESS_TITLE}")
+    page, summary = (out / "report.html").read_text(), (out / "summary.md").read_text()
+    for heading in report_sections(sweep)[-2:]:
+        assert f">{html.escape(heading)}</h2>" in page and 'href="#s10"' in page
+    for cid in [c.id for c in CONCLUSIONS] + ["fig6-x-cancel", "fig9-x-phi2-largest"]:
+        assert cid in summary and cid in page
+    n = sweep.frames["robustness_summary"].set_index(["conclusion", "set"]).loc[
+        ("closed-loop-zero-columns", "neighbourhood")]
+    assert f"holds at {n['holds']} of {n['geometries']} sampled geometries" in summary

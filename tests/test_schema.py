@@ -54,7 +54,8 @@ def expand(columns: list, header: list) -> list:
         if c == "`<c>_mm`":
             out += [h for h in header if re.fullmatch(r"[a-z]+_(mm|deg)", h) and h not in NAMED]
         elif "<" in c:
-            pats = [re.compile(re.escape(p.strip("` ")).replace(re.escape("<o>"), "[a-z]+")) for p in c.split(",")]
+            pats = [re.compile(re.escape(p.strip("` ")).replace(re.escape("<o>"), "[a-z]+")
+                               .replace("<p>", "[A-Za-z0-9_]+").replace("<id>", "[a-z0-9-]+")) for p in c.split(",")]
             out += [h for h in header if any(p.fullmatch(h) for p in pats) and h not in NAMED and h not in explicit]
         else:
             out.append(c)

@@ -1017,6 +1017,8 @@ def _render_html(ctx, folder: Path, manifest: dict | None) -> tuple[str, _Doc]:
     _sec_review(d, ctx)
     _sec_convergence(d, ctx)
     _sec_calibration(d, ctx)
+    _sec_claims(d, ctx)
+    _sec_robustness(d, ctx)
     d.h(2, "Glossary", "glossary")
     d.add('<dl class="glossary">' + "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in GLOSSARY.items())
           + "</dl>")
@@ -1101,6 +1103,7 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
         L += ["", (f"## {CALIBRATION_SECTION.split('. ', 1)[1]} (identifiability.csv, calibration.csv, "
                    "calibration_verdict.csv)"), ""]
         L += [f"- {x}" for x in _cal_summary_lines(ctx)]
+    L += _summary_extra(ctx)
     files = _files(folder, manifest) if folder is not None else []
     if files:
         L += ["", "## Files", "", ", ".join(files)]
@@ -1168,7 +1171,8 @@ NOT_IDENTIFIABLE = ("redundant", "base-confounded", "invisible")
 def report_sections(ctx) -> tuple:
     """The section headings of this study's report: :data:`SECTIONS`, and the calibration section when the
     study has a ``[calibration]`` table (its frames exist)."""
-    return SECTIONS + ((CALIBRATION_SECTION,) if _has_calibration(ctx) else ())
+    secs = SECTIONS + ((CALIBRATION_SECTION,) if _has_calibration(ctx) else ())
+    return secs + tuple(f"{len(secs) + i + 1}. {t}" for i, t in enumerate(_optional_sections(ctx)))
 
 
 def _has_calibration(ctx) -> bool:
@@ -1512,3 +1516,122 @@ def _sec_calibration(d: _Doc, ctx) -> None:
                 "model).")
     v = f["calibration_verdict"]
     d.table(v, "calibration_verdict.csv", "Every source.", details=f"All {len(v)} rows of calibration_verdict.csv")
+
+
+# --------------------------------------------------------------------------- #
+# the paper's claims (claims.csv) and the robustness over geometries (robustness*.csv)
+# --------------------------------------------------------------------------- #
+#: optional sections, numbered after the fixed SECTIONS (and calibration) in this order when their frames exist
+CLAIMS_TITLE = "The paper's claims about its Figs. 6–9"
+ROBUSTNESS_TITLE = "Is the conclusion robust?"
+GLOSSARY.update({
+    "Clopper–Pearson interval": "The exact binomial confidence interval of a share k/n: the range of true shares "
+                                "under which seeing k or more (k or fewer) successes in n is not too unlikely. It "
+                                "is wide for a few geometries, as it should be.",
+})
+
+
+def _optional_sections(ctx) -> tuple:
+    return tuple(t for t, key in ((CLAIMS_TITLE, "claims"), (ROBUSTNESS_TITLE, "robustness_summary"))
+                 if key in ctx.frames and len(ctx.frames[key]))
+
+
+def _heading(ctx, title: str) -> tuple[str, str]:
+    """(numbered heading, anchor) of an optional section, from its place in :func:`report_sections`."""
+    secs = report_sections(ctx)
+    i = next(k for k, s in enumerate(secs) if s.split(". ", 1)[1] == title)
+    return secs[i], f"s{i + 1}"
+
+
+def _claim_lines(ctx) -> list[str]:
+    c = ctx.frames["claims"]
+    out = []
+    for cid, sub in c.groupby("claim", sort=False):
+        first = sub.iloc[0]
+        verdicts = "; ".join(f"{r.model}: {r.holds} ({r.reason})" for r in sub.itertuples())
+        out.append(f"{cid} ({first['figure']}) — {first['statement']} {verdicts}.")
+    return out
+
+
+def _robustness_intro(ctx) -> str:
+    rows, ro = ctx.frames["robustness"], ctx.spec.robustness
+    sampled = rows[rows["kind"] == "sampled"]
+    ranges = ", ".join(f"{k} {lo:g}–{hi:g}" for k, (lo, hi) in ro["ranges"].items())
+    n = min(ro["samples"], ctx.mc_config.samples) if ctx.mc_config else ro["samples"]
+    why = ("The geometry of this study is inferred, not published, so each" if ctx.mechanism.geometry_inferred
+           else "Each")
+    s = (f"{why} headline conclusion is checked again at {len(sampled)} geometries drawn uniformly from the ranges {ranges} (study seed, "
+         f"robustness slot); each is the whole study rerun on the rebuilt mechanism at N = {n} (Sobol only; "
+         f"{max(16, n)} machines per precision-design scenario). "
+         f"{int((sampled['status'] == 'ok').sum())} of them ran")
+    failed = int((sampled["status"] == "failed").sum())
+    s += f", {failed} could not be built or reach the workspace (robustness.csv, note)" if failed else ""
+    tol = ro["fig14_tolerance"]
+    if tol is not None:
+        rep = rows[(rows["kind"] != "nominal") & (rows["status"] == "ok") & (rows["reproduces_fig14"] == "yes")]
+        extra = rows[rows["kind"] == "fig14"]
+        s += (f". {len(rep)} geometries reproduce the paper's Fig. 14 within ±{100 * tol:g} % of each number"
+              + (f" ({int((extra['status'] == 'ok').sum())} of them found among {len(extra)} further draws, of which "
+                 "only those reproducing Fig. 14 were run)" if len(extra) else ""))
+    return s + ". The nominal row of robustness.csv is the study's own geometry at these reduced settings."
+
+
+def _robustness_lines(ctx) -> list[str]:
+    summ = ctx.frames["robustness_summary"]
+    conf = f"{100 * ctx.spec.conf_level:g} %"
+    out = []
+    for cid, sub in summ.groupby("conclusion", sort=False):
+        first = sub.iloc[0]
+        parts = []
+        for r in sub.itertuples():
+            where = "sampled geometries" if r.set == "neighbourhood" else "geometries reproducing Fig. 14"
+            if r.geometries:
+                parts.append(f"holds at {r.holds} of {r.geometries} {where} ({100 * r.share:.0f} %, {conf} interval "
+                             f"{100 * r.share_low:.0f}–{100 * r.share_high:.0f} %)")
+            else:
+                parts.append(f"does not apply at any of the {where}")
+        out.append(f"{cid} — {first['statement']} At this study's own geometry and settings: {first['nominal']}; it "
+                   + "; it ".join(parts) + ".")
+    return out
+
+
+def _sec_claims(d: _Doc, ctx) -> None:
+    if CLAIMS_TITLE not in _optional_sections(ctx):
+        return
+    heading, anchor = _heading(ctx, CLAIMS_TITLE)
+    d.h(2, heading, anchor)
+    d.p("The paper reads its bar charts of G (Figs. 6, 7) and VG (Figs. 8, 9) over the workspace and states what they "
+        "show. Each statement is restated here in our words, with an ID, and checked on the indices of every model "
+        "(indices.csv): a cancellation to within 1e-6 of the larger value, a zero to within 1e-6 of the group's "
+        "largest, a \"largest\" as every named source above every other source of its unit group.")
+    d.add("<ul>" + "".join(f"<li>{_e(x)}</li>" for x in _claim_lines(ctx)) + "</ul>")
+    c = ctx.frames["claims"]
+    d.table(c[["claim", "figure", "model", "quantity", "holds", "measured"]], "claims.csv",
+            "Every claim on every model; the reasons in numbers are in the list above and in claims.csv.")
+
+
+def _sec_robustness(d: _Doc, ctx) -> None:
+    if ROBUSTNESS_TITLE not in _optional_sections(ctx):
+        return
+    heading, anchor = _heading(ctx, ROBUSTNESS_TITLE)
+    d.h(2, heading, anchor)
+    d.p(_e(_robustness_intro(ctx)))
+    d.add("<ul>" + "".join(f"<li>{_e(x)}</li>" for x in _robustness_lines(ctx)) + "</ul>")
+    d.table(ctx.frames["robustness_summary"].drop(columns="statement"), "robustness_summary.csv",
+            "How often each conclusion holds, per set of geometries (share with its Clopper–Pearson interval).",
+            digits=3)
+    rows = ctx.frames["robustness"]
+    d.table(rows, "robustness.csv", "One row per geometry.", digits=4,
+            details=f"All {len(rows)} rows of robustness.csv")
+
+
+def _summary_extra(ctx) -> list[str]:
+    """summary.md's lines of the optional claims and robustness sections."""
+    L = []
+    opt = _optional_sections(ctx)
+    if CLAIMS_TITLE in opt:
+        L += ["", f"## {CLAIMS_TITLE} (claims.csv)", ""] + [f"- {x}" for x in _claim_lines(ctx)]
+    if ROBUSTNESS_TITLE in opt:
+        L += ["", f"## {ROBUSTNESS_TITLE} (robustness.csv, robustness_summary.csv)", "", _robustness_intro(ctx), ""]
+        L += [f"- {x}" for x in _robustness_lines(ctx)]
+    return L
