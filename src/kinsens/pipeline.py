@@ -482,8 +482,11 @@ def _robustness(ctx: StudyResult, cfg: MCConfig) -> None:
 
     spec, ro = ctx.spec, ctx.spec.robustness
     n = min(ro["samples"], cfg.samples)  # --quick / --samples cap it too
-    sub_cfg = dataclasses.replace(cfg, samples=n, convergence=False, progress=False, spec_mm=None, spec_arcsec=None)
-    tol, n14 = ro["fig14_tolerance"], ro["fig14_geometries"]
+    sub_cfg = dataclasses.replace(cfg, samples=n, second_order=False, convergence=False, progress=False, spec_mm=None,
+                                  spec_arcsec=None)
+    tol, n14, n_geo = ro["fig14_tolerance"], ro["fig14_geometries"], ro["geometries"]
+    if ctx.quick:  # a smoke test: two geometries, one of the Fig. 14 set
+        n_geo, n14 = min(n_geo, 2), n14 and 1
     claimed = [s for s, v in zip(ctx.mechanism.source_names, ctx.vital_mask) if v]
     ref = rb.reference(ctx.frames)
     nominal_geo = {k: float(spec.mechanism_kwargs[k]) for k in ro["ranges"]}
@@ -491,7 +494,8 @@ def _robustness(ctx: StudyResult, cfg: MCConfig) -> None:
 
     def sub_spec(geo):
         return dataclasses.replace(spec, mechanism_kwargs={**spec.mechanism_kwargs, **geo}, mechanism=None,
-                                   methods=("sobol",), samples=n, mc_samples=max(16, n), convergence=False,
+                                   methods=("sobol",), samples=n, mc_samples=max(16, n), second_order=False,
+                                   convergence=False,
                                    calibration=None, robustness=None, spec_mm=None, spec_arcsec=None)
 
     def row(label, kind, geo):
@@ -536,11 +540,11 @@ def _robustness(ctx: StudyResult, cfg: MCConfig) -> None:
         nums = rb.fig14_numbers(c.frames)
         return nums is not None and rb.reproduces_fig14(nums, tol), c.frames
 
-    total = 1 + ro["geometries"] + (n14 or 0)
+    total = 1 + n_geo + (n14 or 0)
     progress = Progress(total, "robustness (geometries)", cfg.progress)
     rows = [run("nominal", "nominal", nominal_geo)]
     progress.step(1)
-    for i, geo in enumerate(rb.sample_geometries(nominal_geo, ro["ranges"], ro["geometries"], rng)):
+    for i, geo in enumerate(rb.sample_geometries(nominal_geo, ro["ranges"], n_geo, rng)):
         rows.append(run(f"g{i + 1}", "sampled", geo))
         progress.step(1)
     if n14:  # a second set: further draws kept only if they reproduce Fig. 14 (at most 50 candidates per geometry)

@@ -30,6 +30,8 @@ It is an estimate: expect it within a factor of about two.
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import os
 import re
@@ -262,6 +264,9 @@ class Estimate:
     fk_rate: dict = field(default_factory=dict)   # {model: evaluations / s}
     wall_time_s: float | None = None
     report_bytes: int = _REPORT_BYTES
+    #: reduced studies of a [robustness] sweep included in fk_evaluations and wall_time_s (docs/robustness.md)
+    robustness_runs: int = 0
+    robustness_samples: int = 0
 
     def drivers(self) -> list[str]:
         """The study keys that size the largest memory terms, largest first."""
@@ -284,7 +289,9 @@ class Estimate:
             f"  rows per pose: workspace {self.rows['workspace']:,}, points {self.rows['points']:,}, "
             f"precision design {self.rows['design']:,}; {self.chunk_poses} poses per chunk, "
             f"{self.n_workers} worker{'s' if self.n_workers != 1 else ''}",
-            f"  FK evaluations: {self.fk_evaluations:,}",
+            f"  FK evaluations: {self.fk_evaluations:,}"
+            + (f" (with {self.robustness_runs} reduced studies of the [robustness] sweep at N = "
+               f"{self.robustness_samples}, an upper bound)" if self.robustness_runs else ""),
             f"  largest array: {desc} = {format_bytes(nbytes)}",
             f"  peak memory (estimate): {format_bytes(self.peak_bytes)}",
             f"  wall time (estimate): {wall}" + (f" at the measured rate ({rate})" if rate else ""),
@@ -471,10 +478,25 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     rows_gsa = len(models) * (n_ws * n_out1 * n_src * (1 + 2 * ("sobol" in methods) + 2 * ("morris" in methods))
                               + n_pts * n_out1 * n_src * 2 * len(pt_methods))
     report = _REPORT_BYTES + rows_gsa * 130
-    return Estimate(spec.name, n_ws, n_pts, D, n_src, n_out, {"workspace": rows_ws, "points": rows_pt,
-                                                               "design": design_n},
-                    max(P_ws, P_pt, 1), n_workers, int(fk_total), largest, int(peak), parts, rates, wall,
-                    int(report))
+    est = Estimate(spec.name, n_ws, n_pts, D, n_src, n_out, {"workspace": rows_ws, "points": rows_pt,
+                                                              "design": design_n},
+                   max(P_ws, P_pt, 1), n_workers, int(fk_total), largest, int(peak), parts, rates, wall,
+                   int(report))
+    ro = getattr(spec, "robustness", None)
+    if not ro:
+        return est
+    # the sweep: the same study at the reduced N, once per geometry, one after the other (memory: the larger peak)
+    n = min(ro["samples"], N)
+    runs = 1 + (min(ro["geometries"], 2) if quick else ro["geometries"]) + \
+        ((1 if quick else ro["fig14_geometries"]) if ro["fig14_geometries"] else 0)
+    sub = estimate(dataclasses.replace(spec, methods=("sobol",), samples=n, mc_samples=max(16, n),
+                                       second_order=False, convergence=False, robustness=None),
+                   mech, n_jobs=n_jobs, backend=backend, measure=measure)
+    wall_all = None if est.wall_time_s is None or sub.wall_time_s is None else \
+        est.wall_time_s + runs * sub.wall_time_s
+    return dataclasses.replace(est, fk_evaluations=est.fk_evaluations + runs * sub.fk_evaluations,
+                               peak_bytes=max(est.peak_bytes, sub.peak_bytes), wall_time_s=wall_all,
+                               robustness_runs=runs, robustness_samples=n)
 
 
 def check_memory(est: Estimate, limit: int | None, path, *, source: str = "available memory") -> None:
