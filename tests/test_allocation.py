@@ -226,7 +226,7 @@ def test_report_answers_with_the_cheapest_tolerances(small, tmp_path):
     summary = (out / "summary.md").read_text()
     page = (out / "report.html").read_text()
     w = small.frames["allocation_whatif"].set_index("scenario")
-    heading = report_sections(small)[-1]
+    heading = next(h for h in report_sections(small) if "Tolerance allocation" in h)  # before claims (a PAR2 study)
     assert heading == "9. Tolerance allocation: the cheapest tolerances that meet the spec"
     assert f'<h2 id="s9">{heading}</h2>' in page and 'href="#s9"' in page
     assert f"## {heading.split('. ', 1)[1]}" in summary

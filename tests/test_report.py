@@ -143,7 +143,7 @@ def test_summary_verdict_and_numbers_trace_to_csvs(mc):
     ctx, summary = mc
     assert (ctx.out / "summary.md").read_text(encoding="utf-8") == summary
     lines = summary.splitlines()
-    assert 20 <= len(lines) <= 60
+    assert 20 <= len(lines) <= 80  # concise: the answer, the tables, one line per claim of the paper
     assert "## Verdict" in summary and "G_norm: confirmed" in summary and "sobol_ST: confirmed" in summary
     # one vocabulary: the words of verdict.csv, never "adds" / "missed"
     assert " adds " not in summary and "missed" not in summary
