@@ -233,6 +233,29 @@ def test_validation_messages():
     assert morris_delta(4) == 4 / 6
 
 
+def test_flagship_shape_equals_salib():
+    """The flagship's layout: 105 poses x 3 outputs, D = 12, 32 trajectories, 100 resamples, a seed per pose.
+
+    A nonlinear model with pose-dependent coefficients (an error norm among the
+    outputs, as in the kernel); the whole batch is estimated in one call and a
+    spread subset of 15 poses (45 outputs) is checked against one SALib call per
+    output with that pose's seed.
+    """
+    D, T, R, P = 12, 32, 100, 105
+    X = design(D, T, seed=7)
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(P, 2, D))
+    W = rng.uniform(0.5, 3.0, size=(P, 1, D))
+    e = np.einsum("pkd,pnd->pkn", A, np.sin(W * X[None])) + 0.3 * np.einsum("pkd,nd->pkn", A, X) ** 2
+    Y = np.concatenate([e, np.sqrt((e * e).sum(axis=1, keepdims=True))], axis=1)  # (P, 3, n_rows)
+    seeds = rng.integers(0, 2**32, size=P)[:, None]
+    est = morris_indices(X, Y, num_resamples=R, seed=seeds)
+    assert est.output_shape == (P, 3)
+    sub = np.arange(0, P, 7)
+    worst = assert_salib(est, problem(D), X, Y, seeds, sub=(sub,), num_resamples=R)
+    assert max(worst.values()) <= TOL
+
+
 # --------------------------------------------------------------------------- #
 # timing (printed, not asserted)
 # --------------------------------------------------------------------------- #

@@ -83,6 +83,7 @@ from numbers import Integral
 
 import numpy as np
 
+from kinsens._blas import single_thread_blas
 from kinsens._validation import check_conf_level, check_int, z_quantile
 
 __all__ = ["MorrisEstimate", "morris_delta", "morris_indices", "salib_resample_index"]
@@ -158,26 +159,42 @@ def salib_resample_index(seed, D: int, T: int, num_resamples: int) -> np.ndarray
     return rng.integers(T, size=(D, num_resamples, T))
 
 
-def _pcg64_integers_raw(seed: int, T: int, n: int, dtype=np.int64):
-    """``default_rng(seed).integers(T, size=n)`` from the raw PCG64 stream, or ``None``.
+def _pcg64_integers_raw(seed: int, T: int, n: int, offset=None):
+    """``default_rng(seed).integers(T, size=n)`` (int64) from the raw PCG64 stream, or ``None``.
 
     numpy draws a bounded int below ``2**32`` from one 32-bit half of the
     64-bit PCG64 output (the low half first, the high half kept for the next
     draw) by Lemire's multiply-shift, ``(x * T) >> 32``, rejecting ``x`` when
     ``(x * T) mod 2**32 < (2**32 - T) mod T`` (never for a power of two ``T``).
-    The halves are a little-endian ``uint32`` view of ``random_raw``. ``None``
-    if a rejection occurs (then the caller takes numpy's own loop).
+    The halves are taken from ``random_raw`` in place, in ``uint64``
+    arithmetic (no 32-bit copy, no cast). ``offset`` (an ``int64`` array of
+    ``n``), if given, is added to the draws (the flat positions of a count
+    array). ``None`` if a rejection occurs (then the caller takes numpy's own
+    loop).
     """
-    x = np.random.PCG64(seed).random_raw(-(-n // 2)).view(np.uint32)[:n]
-    thr = (2**32 - T) % T
-    if thr and not ((x * np.uint32(T)) >= np.uint32(thr)).all():
-        return None
-    if T & (T - 1) == 0:
+    r = np.random.PCG64(seed).random_raw(-(-n // 2))
+    buf = np.empty((r.size, 2), dtype=np.uint64)
+    lo, hi = buf[:, 0], buf[:, 1]
+    if T & (T - 1) == 0:  # the top k bits of each half
         k = T.bit_length() - 1
-        idx = x >> np.uint32(32 - k) if k else np.zeros(n, dtype=np.uint32)
+        if k:
+            np.right_shift(r, np.uint64(32 - k), out=lo)
+            np.bitwise_and(lo, np.uint64(T - 1), out=lo)
+            np.right_shift(r, np.uint64(64 - k), out=hi)
+        else:
+            buf[...] = 0
     else:
-        idx = ((x.astype(np.uint64) * np.uint64(T)) >> np.uint64(32)).astype(np.uint32)
-    return idx if dtype is None else idx.astype(dtype)
+        np.bitwise_and(r, np.uint64(0xFFFFFFFF), out=lo)
+        np.right_shift(r, np.uint64(32), out=hi)
+        buf *= np.uint64(T)  # x * T < 2**63: exact
+        thr = (2**32 - T) % T
+        if thr and not ((buf.reshape(-1)[:n] & np.uint64(0xFFFFFFFF)) >= np.uint64(thr)).all():
+            return None
+        buf >>= np.uint64(32)
+    idx = buf.reshape(-1)[:n].view(np.int64)
+    if offset is not None:
+        idx += offset
+    return idx
 
 
 @functools.lru_cache(maxsize=1)
@@ -195,10 +212,10 @@ def _raw_path_ok() -> bool:
     return True
 
 
-def _pcg64_integers(seed: int, T: int, n: int, dtype=np.int64):
+def _pcg64_integers(seed: int, T: int, n: int, offset=None):
     if seed < 0 or T >= 2**31 or not _raw_path_ok():
         return None
-    return _pcg64_integers_raw(seed, T, n, dtype)
+    return _pcg64_integers_raw(seed, T, n, offset)
 
 
 # --------------------------------------------------------------------------- #
@@ -298,14 +315,14 @@ def _row_offsets(D, T, R):
 
 def _resample_counts(seed, D, T, R, out=None):
     """``(D, R, T)`` float counts: how often trajectory ``t`` occurs in resample ``b`` of input ``j``."""
-    idx = None
+    off = _row_offsets(D, T, R)
+    flat = None
     if isinstance(seed, np.ndarray):  # indices drawn beforehand (a stateful seed)
-        idx = seed.reshape(-1).copy()
+        flat = off + seed.reshape(-1)
     elif isinstance(seed, Integral) and not isinstance(seed, bool):
-        idx = _pcg64_integers(int(seed), T, D * R * T, dtype=None)  # uint32 or int64, flat
-    if idx is None:
-        idx = salib_resample_index(seed, D, T, R).reshape(-1)
-    flat = _row_offsets(D, T, R) + idx
+        flat = _pcg64_integers(int(seed), T, D * R * T, offset=off)  # the draws plus their rows' offsets
+    if flat is None:
+        flat = off + salib_resample_index(seed, D, T, R).reshape(-1)
     if out is None:
         out = np.empty((D, R, T))
     out[...] = np.bincount(flat, minlength=D * R * T).reshape(D, R, T)
@@ -441,10 +458,8 @@ def morris_indices(X, Y, num_levels=4, num_resamples=100, conf_level=0.95, seed=
 
     conf = np.empty((n, D))
     if n:
-        from threadpoolctl import threadpool_limits
-
         z = z_quantile(conf_level)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with single_thread_blas():
             conf = _mu_star_conf(a, seeds, inverse, num_resamples, z)
 
     shape = lead + (D,)

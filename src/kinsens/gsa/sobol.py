@@ -57,6 +57,7 @@ from numbers import Integral
 import numpy as np
 import pandas as pd
 
+from kinsens._blas import single_thread_blas
 from kinsens._validation import check_conf_level, check_int, z_quantile
 from kinsens.seeds import as_generator
 
@@ -396,9 +397,7 @@ def saltelli_indices(Y, D, **kwargs) -> SobolEstimate:
     keeps results bit-identical whether the analysis runs in this process
     (``n_jobs=1``) or in workers.
     """
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):
+    with single_thread_blas():
         return _saltelli_indices(Y, D, **kwargs)
 
 
