@@ -47,7 +47,7 @@ from kinsens.montecarlo.result import (
 )
 from kinsens.seeds import spawn, study_seeds
 
-__all__ = ['Progress', 'run_monte_carlo']
+__all__ = ['Progress', 'balanced_chunk_poses', 'run_monte_carlo']
 
 # --------------------------------------------------------------------------- #
 # driver
@@ -84,6 +84,22 @@ def _merge(parts):
     return out
 
 
+def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: int = 2**21) -> int:
+    """Poses per chunk: at most ``max_floats // rows`` (memory), in a number of chunks that is a multiple of the workers.
+
+    ``ceil(n_poses / size)`` chunks of the memory bound are rounded up to a
+    multiple of ``n_workers`` and the poses shared out evenly, so every worker
+    gets the same number of (nearly equal) chunks and none idles at the end
+    (105 poses, 2 workers: 4 chunks of 27, 27, 27, 24 poses instead of 3 of 36,
+    36, 33). Results do not depend on the chunking (bit-identical).
+    """
+    bound = max(1, int(max_floats // max(rows, 1)))
+    n_chunks = -(-n_poses // bound)
+    if n_workers > 1:
+        n_chunks = -(-n_chunks // n_workers) * n_workers
+    return max(1, -(-n_poses // max(n_chunks, 1)))
+
+
 def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed, *, labels, points,
                     samples: dict | None = None, label: str = "", checkpoint: Checkpoint | None = None,
                     job: str | None = None) -> MCResult:
@@ -111,7 +127,7 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     job : str
         Name of this Monte-Carlo job in the checkpoint (e.g. "closed-loop-workspace").
     """
-    from joblib import Parallel, delayed, parallel_config
+    from joblib import Parallel, delayed, effective_n_jobs, parallel_config
 
     t0 = time.perf_counter()
     for m in methods:
@@ -130,7 +146,12 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     if config.convergence and "sobol" in X:
         conv_sizes = [config.samples // 2**k for k in (4, 3, 2, 1) if config.samples // 2**k >= 16]
     rows = sum(x.shape[0] for x in X.values())
-    size = config.chunk_poses or max(1, int(2**21 // rows))
+    if config.chunk_poses:
+        size = config.chunk_poses
+    else:
+        with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
+            n_workers = effective_n_jobs(config.n_jobs)
+        size = balanced_chunk_poses(len(q), rows, n_workers)
     job = job or f"{model}-{label}"
     plan = plan_chunks(len(q), size, checkpoint.load(job) if checkpoint is not None else {})
     todo = [c for c, part in plan if part is None]
