@@ -71,17 +71,53 @@ class Progress:
             sys.stderr.flush()
 
 
-def _merge(parts):
-    out = {}
-    for key in parts[0]:
-        if key == "all_meet":
-            out[key] = np.logical_and.reduce([p[key] for p in parts])
-        elif key == "sobol_conv":
-            out[key] = {n: tuple(np.concatenate([p[key][n][i] for p in parts]) for i in range(3))
-                        for n in parts[0][key]}
-        else:
-            out[key] = np.concatenate([p[key] for p in parts])
-    return out
+class _Merger:
+    """Per-pose results placed into whole-workspace arrays as the chunks arrive, in any order.
+
+    Each chunk's arrays are copied into their pose slice of arrays allocated at
+    the first chunk, and ``all_meet`` (machines meeting the spec at every pose)
+    is folded by ``&`` into one array of machines, so the parent holds one copy
+    of the results plus the chunk in flight instead of every chunk and then
+    their concatenation (``N = 2^16``, 1000 poses: 500 chunks each returning
+    917,504 ``all_meet`` flags). Placement and ``&`` are exact, so the result is
+    bit-identical to concatenating the chunks in pose order.
+    """
+
+    def __init__(self, n_poses: int):
+        self.n = n_poses
+        self.out: dict = {}
+        self.placed = 0
+
+    def _place(self, store, key, c, a):
+        a = np.asarray(a)
+        if key not in store:
+            store[key] = np.empty((self.n,) + a.shape[1:], dtype=a.dtype)
+        store[key][c] = a
+
+    def add(self, c: slice, part: dict) -> None:
+        self.placed += c.stop - c.start
+        for key, a in part.items():
+            if key == "all_meet":
+                if key in self.out:
+                    self.out[key] &= a
+                else:
+                    self.out[key] = np.array(a, dtype=bool)
+            elif key == "sobol_conv":
+                conv = self.out.setdefault(key, {})
+                for n, arrays in a.items():
+                    store = conv.setdefault(n, {})
+                    for i, x in enumerate(arrays):
+                        self._place(store, i, c, x)
+            else:
+                self._place(self.out, key, c, a)
+
+    def result(self) -> dict:
+        if self.placed != self.n:  # pragma: no cover - the plan covers every pose exactly once
+            raise RuntimeError(f"internal error: {self.placed} of {self.n} poses merged")
+        out = dict(self.out)
+        if "sobol_conv" in out:
+            out["sobol_conv"] = {n: tuple(v[i] for i in range(len(v))) for n, v in out["sobol_conv"].items()}
+        return out
 
 
 def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: int = 2**21) -> int:
@@ -162,16 +198,20 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
         checkpoint.reused += len(plan) - len(todo)
     tasks = (delayed(chunk_task)(mech, model, q[c], J[c], active, X, r_index, pose_seeds[c], config, conv_sizes)
              for c in todo)
-    new = {}
+    merged = _Merger(len(q))
+    for c, part in plan:
+        if part is not None:
+            merged.add(c, part)
     # parallel_config (not Parallel(backend=...)) so that joblib registers its
     # external dask backend; the generator keeps the chunk order
     with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
         for c, part in zip(todo, Parallel(return_as="generator")(tasks)):
-            new[c.start] = part
             if checkpoint is not None:
                 checkpoint.save(job, c.start, c.stop, part)
+            merged.add(c, part)
+            del part
             progress.step(c.stop - c.start)
-    pp = _merge([part if part is not None else new[c.start] for c, part in plan])
+    pp = merged.result()
 
     # expand index arrays to all sources
     for key in list(pp):
