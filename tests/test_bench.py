@@ -8,7 +8,8 @@ import pytest
 
 from kinsens.bench import suite as bench
 
-CASES = ("fk", "sobol", "study", "scaling", "memory", "closure", "hexapod_fk", "hexapod_study", "calibration")
+CASES = ("fk", "sobol", "study", "scaling", "memory", "closure", "hexapod_fk", "hexapod_study", "calibration",
+         "morris", "startup", "dask", "projection")
 
 
 def _finite_figures(case):
@@ -73,6 +74,13 @@ def test_quick_bench_runs_every_case(tmp_path):
     assert cal["setup"]["machines"] == 512 and 27 <= cal["setup"]["base_parameters"] <= 30
     assert math.isfinite(cal["ratios"]["per_machine_loop_over_batched"])
     assert cal["values"]["position_rms_after_mm"] < cal["values"]["position_rms_before_mm"]
+    assert c["morris"]["values"]["max_rel_diff"] <= 1e-12 and c["morris"]["ratios"]["vs_salib"] > 0
+    assert c["startup"]["values"]["help_s"] > 0
+    if c["dask"].get("ratios"):  # distributed installed
+        assert c["dask"]["values"]["bit_identical"] == 1.0
+    for cores in ("100", "1000"):
+        p = c["projection"]["projection"][cores]
+        assert p["wall_s"] >= p["compute_s"] > 0 and p["traffic_bytes"] > 0
     for _, title in bench.CASE_TITLES:
         assert f"## {title}" in md
 

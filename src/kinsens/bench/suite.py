@@ -85,6 +85,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kinsens.bench import scale as _scale
+
 __all__ = [
     "BenchSettings",
     "bench_settings",
@@ -111,11 +113,15 @@ TARGETS = (
     ("fk", "vs_python", "FK throughput / pure-Python loop", ">=", 10.0, "x"),
     ("fk", "vs_trig_floor", "FK throughput / trigonometric floor", ">=", 0.5, "fraction"),
     ("sobol", "vs_salib", "SALib time per output / kinsens time per output", ">=", 20.0, "x"),
-    ("study", "vs_salib", "SALib pipeline time / flagship study time", ">=", 20.0, "x"),
-    ("study", "flagship_s", "flagship study wall time", "<", 120.0, "s"),
-    ("scaling", "slope", "log-log slope of MC time vs N x poses", "in", (0.9, 1.1), ""),
-    ("scaling", "speedup", "MC stage speed-up n_jobs=2 / n_jobs=1", ">=", 1.6, "x"),
-    ("memory", "peak_gb", "peak RSS, N = 2^16 x 1000 poses (process tree)", "<", 2.0, "GB"),
+    ("study", "vs_salib", "SALib pipeline time / flagship study time", ">=", 40.0, "x"),
+    ("study", "flagship_s", "flagship study wall time", "<", 6.0, "s"),
+    ("scaling", "slope", "log-log slope of MC time vs N x poses", "in", (0.95, 1.05), ""),
+    ("scaling", "speedup", "MC stage speed-up n_jobs=2 / n_jobs=1", ">=", 1.8, "x"),
+    ("memory", "peak_pss_gb", "peak PSS, N = 2^16 x 1000 poses (process tree)", "<", 1.0, "GB"),
+    ("morris", "vs_salib", "SALib morris.analyze CPU time per output / kinsens (flagship layout)", ">=", 50.0, "x"),
+    ("startup", "help_s", "kinsens --help wall time", "<", 0.3, "s"),
+    ("startup", "heavy_imports", "heavy modules loaded by kinsens --help", "<=", 0, ""),
+    ("dask", "dask_over_loky", "MC stage on a 2-worker dask LocalCluster / loky n_jobs = 2", "<=", 1.15, "x"),
     ("closure", "max_abs_diff_mm", "generic closure solver vs PAR2 closed form, max |difference|", "<=", 1e-9,
      "mm"),
     ("hexapod_fk", "vs_fsolve", "hexapod FK throughput / fsolve loop", ">=", 200.0, "x"),
@@ -133,6 +139,10 @@ CASE_TITLES = (
     ("hexapod_fk", "7. Exact FK throughput (Gough-Stewart hexapod)"),
     ("hexapod_study", "8. Gough-Stewart study"),
     ("calibration", "9. Simulated calibration (6R URDF arm)"),
+    ("morris", "10. Multi-output Morris"),
+    ("startup", "11. Start-up"),
+    ("dask", "12. The Monte-Carlo stage on a dask cluster"),
+    ("projection", "13. Internet scale, on paper: a 10^4-pose, N = 2^18, 42-source study on 100 and 1,000 dask cores"),
 )
 HEXAPOD_STUDY = "studies/gough_stewart.toml"
 CALIBRATION_URDF = "studies/robots/kuka_kr16_2.urdf"
@@ -1195,7 +1205,7 @@ def _case_memory(s: BenchSettings, spec, study_path: Path) -> dict:
                   "rows": r["n_rows"], "bootstrap": r["bootstrap"], "n_jobs": r["n_jobs"],
                   "max_processes": r.get("tree_max_processes")},
         "figures": fig,
-        "values": {"peak_gb": fig["peak_rss"]["median"]},
+        "values": {"peak_gb": fig["peak_rss"]["median"], "peak_pss_gb": fig["peak_tree_pss_sampled"]["median"]},
     }
 
 
@@ -1435,7 +1445,7 @@ def _targets(cases: dict) -> list[dict]:
             met = thr[0] <= v <= thr[1]
         if case == "memory":
             st = c["setup"]
-            label = f"peak RSS, N = 2^{int(math.log2(st['samples']))} x {st['poses']} poses (process tree)"
+            label = f"peak PSS, N = 2^{int(math.log2(st['samples']))} x {st['poses']} poses (process tree)"
         elif case == "calibration":
             label = f"simulate_calibration, {c['setup']['machines']} machines, 6R URDF arm"
         elif case == "hexapod_study" and c["setup"]["quick"]:
@@ -1518,7 +1528,32 @@ def _notes(report: dict) -> dict:
     if "memory" in c:
         _notes_memory(c, notes)
     _notes_new(report, c, t, notes)
+    _notes_scale(c, t, notes)
     return notes
+
+
+def _notes_scale(c, t, notes):
+    """Notes of the cases morris, startup, dask and projection (kinsens.bench.scale)."""
+    if "morris" in c:
+        m = c["morris"]
+        notes["morris"].append(
+            f"Equal to SALib's morris.analyze to {m['values']['max_rel_diff']:.1e} (relative to each output's "
+            f"largest μ*) on {m['setup']['salib_outputs']} of the {m['setup']['outputs']} outputs; CPU time ratio "
+            f"{m['ratios']['vs_salib']:.0f}× (best of repeats), {m['ratios']['vs_salib_median_cpu']:.0f}× "
+            f"(median), wall {m['ratios']['vs_salib_wall']:.0f}×. With one seed per pose and 3 outputs per pose "
+            "the cost is the per-seed bootstrap draws (the D·R·T draws SALib makes per output), their counts and "
+            "one small product per input.")
+    if "startup" in c:
+        st = c["startup"]
+        notes["startup"].append("Heavy modules loaded by `kinsens --help`: "
+                                + (", ".join(st["heavy_modules"]) or "none") + ".")
+    if "dask" in c and c["dask"].get("ratios"):
+        d = c["dask"]
+        notes["dask"].append(
+            f"Per-pose results bit-identical to loky's (asserted). The cluster's per-task overhead is "
+            f"{d['figures']['dask_per_task_overhead']['median']:.3g} ms through joblib's dask backend.")
+    if "projection" in c:
+        notes["projection"].append("\n".join(_scale.projection_lines(c["projection"])))
 
 
 def _notes_fk(c, t, notes):
@@ -1865,7 +1900,12 @@ def main_bench(quick: bool = False, out: Path = Path("reports/bench"), quiet: bo
              ("closure", "generic closure solver vs PAR2 closed form", lambda: _case_closure(s, spec, ctx)),
              ("hexapod_fk", "hexapod FK throughput", lambda: _case_hexapod_fk(s, hexapod())),
              ("hexapod_study", "hexapod study", lambda: _case_hexapod_study(s, hexapod())),
-             ("calibration", "simulated calibration", lambda: _case_calibration(s)))
+             ("calibration", "simulated calibration", lambda: _case_calibration(s)),
+             ("morris", "multi-output Morris", lambda: _scale.case_morris(s, spec)),
+             ("startup", "start-up", lambda: _scale.case_startup(s)),
+             ("dask", "dask LocalCluster vs loky", lambda: _scale.case_dask(s, spec, ctx)),
+             ("projection", "cluster projection",
+              lambda: _scale.case_projection(s, spec, ctx, report["cases"].get("dask"))))
     if only is not None:
         steps = tuple(st for st in steps if st[0] in only)
         report["only"] = [k for k, _, _ in steps]
