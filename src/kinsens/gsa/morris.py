@@ -152,49 +152,37 @@ def salib_resample_index(seed, D: int, T: int, num_resamples: int) -> np.ndarray
     if isinstance(seed, Integral) and not isinstance(seed, bool):
         idx = _pcg64_integers(int(seed), T, D * num_resamples * T)
         if idx is not None:
-            return idx.reshape(D, num_resamples, T)
+            return idx.astype(np.int64).reshape(D, num_resamples, T)
     rng = seed.spawn(1)[0] if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     # one call: the same stream as SALib's D calls rng.integers(T, size=(num_resamples, T)), since the bit
     # generator keeps its spare 32-bit half between calls (tested against the D calls)
     return rng.integers(T, size=(D, num_resamples, T))
 
 
-def _pcg64_integers_raw(seed: int, T: int, n: int, offset=None):
-    """``default_rng(seed).integers(T, size=n)`` (int64) from the raw PCG64 stream, or ``None``.
+def _pcg64_integers_raw(seed: int, T: int, n: int):
+    """``default_rng(seed).integers(T, size=n)`` (as ``uint32``) from the raw PCG64 stream, or ``None``.
 
     numpy draws a bounded int below ``2**32`` from one 32-bit half of the
     64-bit PCG64 output (the low half first, the high half kept for the next
     draw) by Lemire's multiply-shift, ``(x * T) >> 32``, rejecting ``x`` when
-    ``(x * T) mod 2**32 < (2**32 - T) mod T`` (never for a power of two ``T``).
-    The halves are taken from ``random_raw`` in place, in ``uint64``
-    arithmetic (no 32-bit copy, no cast). ``offset`` (an ``int64`` array of
-    ``n``), if given, is added to the draws (the flat positions of a count
-    array). ``None`` if a rejection occurs (then the caller takes numpy's own
-    loop).
+    ``(x * T) mod 2**32 < (2**32 - T) mod T`` (never for a power of two ``T``,
+    where the draw is the top ``log2 T`` bits, shifted in place). The halves
+    are a little-endian ``uint32`` view of ``random_raw``. ``None`` if a
+    rejection occurs (then the caller takes numpy's own loop).
     """
-    r = np.random.PCG64(seed).random_raw(-(-n // 2))
-    buf = np.empty((r.size, 2), dtype=np.uint64)
-    lo, hi = buf[:, 0], buf[:, 1]
-    if T & (T - 1) == 0:  # the top k bits of each half
+    x = np.random.PCG64(seed).random_raw(-(-n // 2)).view(np.uint32)[:n]
+    if T & (T - 1) == 0:
         k = T.bit_length() - 1
         if k:
-            np.right_shift(r, np.uint64(32 - k), out=lo)
-            np.bitwise_and(lo, np.uint64(T - 1), out=lo)
-            np.right_shift(r, np.uint64(64 - k), out=hi)
+            np.right_shift(x, np.uint32(32 - k), out=x)
         else:
-            buf[...] = 0
-    else:
-        np.bitwise_and(r, np.uint64(0xFFFFFFFF), out=lo)
-        np.right_shift(r, np.uint64(32), out=hi)
-        buf *= np.uint64(T)  # x * T < 2**63: exact
-        thr = (2**32 - T) % T
-        if thr and not ((buf.reshape(-1)[:n] & np.uint64(0xFFFFFFFF)) >= np.uint64(thr)).all():
-            return None
-        buf >>= np.uint64(32)
-    idx = buf.reshape(-1)[:n].view(np.int64)
-    if offset is not None:
-        idx += offset
-    return idx
+            x[...] = 0
+        return x
+    m = x.astype(np.uint64) * np.uint64(T)  # < 2**63: exact
+    thr = (2**32 - T) % T
+    if thr and not ((m & np.uint64(0xFFFFFFFF)) >= np.uint64(thr)).all():
+        return None
+    return (m >> np.uint64(32)).astype(np.uint32)
 
 
 @functools.lru_cache(maxsize=1)
@@ -212,10 +200,10 @@ def _raw_path_ok() -> bool:
     return True
 
 
-def _pcg64_integers(seed: int, T: int, n: int, offset=None):
+def _pcg64_integers(seed: int, T: int, n: int):
     if seed < 0 or T >= 2**31 or not _raw_path_ok():
         return None
-    return _pcg64_integers_raw(seed, T, n, offset)
+    return _pcg64_integers_raw(seed, T, n)
 
 
 # --------------------------------------------------------------------------- #
@@ -307,8 +295,12 @@ def _elementary_effects(X, Y, delta):
 
 @functools.lru_cache(maxsize=8)
 def _row_offsets(D, T, R):
-    """Flat offsets ``(j R + b) T`` of the rows of a ``(D, R, T)`` count array, repeated ``T`` times."""
-    off = np.repeat(np.arange(D * R, dtype=np.int64) * T, T)
+    """Flat offsets ``(j R + b) T`` of the rows of a ``(D, R, T)`` count array, repeated ``T`` times.
+
+    ``uint32`` (added in place to the ``uint32`` draws) when the array has fewer than ``2**32`` cells.
+    """
+    dtype = np.uint32 if D * R * T < 2**32 else np.int64
+    off = np.repeat(np.arange(D * R, dtype=dtype) * dtype(T), T)
     off.flags.writeable = False
     return off
 
@@ -317,12 +309,17 @@ def _resample_counts(seed, D, T, R, out=None):
     """``(D, R, T)`` float counts: how often trajectory ``t`` occurs in resample ``b`` of input ``j``."""
     off = _row_offsets(D, T, R)
     flat = None
-    if isinstance(seed, np.ndarray):  # indices drawn beforehand (a stateful seed)
-        flat = off + seed.reshape(-1)
-    elif isinstance(seed, Integral) and not isinstance(seed, bool):
-        flat = _pcg64_integers(int(seed), T, D * R * T, offset=off)  # the draws plus their rows' offsets
+    if isinstance(seed, Integral) and not isinstance(seed, bool):
+        x = _pcg64_integers(int(seed), T, D * R * T)  # uint32, flat
+        if x is not None:
+            if off.dtype == np.uint32:
+                x += off  # the draws' count positions, < 2**32
+                flat = x.astype(np.intp)
+            else:
+                flat = off + x
     if flat is None:
-        flat = off + salib_resample_index(seed, D, T, R).reshape(-1)
+        idx = seed if isinstance(seed, np.ndarray) else salib_resample_index(seed, D, T, R)  # a stateful seed
+        flat = off.astype(np.int64) + idx.reshape(-1)
     if out is None:
         out = np.empty((D, R, T))
     out[...] = np.bincount(flat, minlength=D * R * T).reshape(D, R, T)
