@@ -286,7 +286,7 @@ def test_estimate_counts_and_memory_terms():
     # sobol N (D + 2) + morris T (D + 1) rows per pose, D = 12
     assert est.rows["workspace"] == 4096 * 14 + 32 * 13
     assert est.fk_evaluations == 2 * (105 * (4096 * 14 + 32 * 13) + 3 * 13 * 4096)
-    assert est.chunk_poses == 2**21 // (4096 * 14 + 32 * 13)
+    assert est.chunk_poses == 2**20 // (4096 * 14 + 32 * 13)
     desc, nbytes, _ = est.largest_array
     assert nbytes == 3 * est.chunk_poses * est.rows["workspace"] * 8
     assert est.wall_time_s is None

@@ -216,16 +216,16 @@ def test_balanced_chunks_multiple_of_workers():
     """Default chunking: within the memory bound, a multiple of the workers, poses shared out evenly."""
     from kinsens.montecarlo.driver import balanced_chunk_poses
 
-    for P, rows, W in [(105, 57760, 2), (105, 57760, 3), (1000, 2**16 * 14, 2), (3, 10, 2), (7, 2**20, 2),
-                       (64, 2**15, 8), (10, 2**19, 4)]:
+    for P, rows, W in [(105, 57760, 2), (105, 57760, 3), (1000, 2**16 * 14, 2), (3, 10, 2), (7, 2**19, 2),
+                       (64, 2**14, 8), (10, 2**18, 4)]:
         size = balanced_chunk_poses(P, rows, W)
-        bound = max(1, 2**21 // rows)
+        bound = max(1, 2**20 // rows)
         assert 1 <= size <= bound
         assert -(-P // size) % W == 0, (P, rows, W, size)
         n_chunks = math.ceil(math.ceil(P / bound) / W) * W
         assert size == math.ceil(P / n_chunks)  # the poses shared out evenly over those chunks
     for P, rows in [(105, 57760), (5, 10), (1000, 2**16 * 14)]:  # one worker: the fewest chunks the memory allows
-        bound = max(1, 2**21 // rows)
+        bound = max(1, 2**20 // rows)
         assert balanced_chunk_poses(P, rows, 1) == math.ceil(P / math.ceil(P / bound))
     assert balanced_chunk_poses(1, 10**9, 4) == 1
-    assert balanced_chunk_poses(105, 57760, 2) == 27  # the flagship: 4 chunks (27, 27, 27, 24), not 3 of 36
+    assert balanced_chunk_poses(105, 57760, 2) == 18  # the flagship: 6 chunks (18 x 5, 15), 3 per worker

@@ -7,7 +7,7 @@ way the Monte-Carlo driver will run it (``montecarlo/driver.py`` and
 * every method's design is drawn once in the parent: ``rows × n_sources``
   float64 per design (Saltelli ``N (D + 2)`` rows, ``N (2D + 2)`` with second
   order; Morris ``T (D + 1)``; eFAST ``max(N, 65) D``; delta ``N``);
-* poses are evaluated in chunks of ``chunk_poses`` (default ``2^21 // rows``,
+* poses are evaluated in chunks of ``chunk_poses`` (default at most ``2^20 // rows``,
   at least 1) poses; a chunk holds the errors ``(n_outputs, P, rows)``, the
   outputs with the norm ``(n_outputs + 1, P, rows)``, the linearised errors and
   their difference, and the masked copy handed to the Sobol estimator -- about
@@ -57,7 +57,7 @@ __all__ = [
 ]
 
 LOCAL_BACKENDS = ("loky", "threading", "sequential")
-_CHUNK_FLOATS = 2**21  # driver.py: chunk_poses = max(1, 2**21 // rows)
+_CHUNK_FLOATS = 2**20  # driver.py CHUNK_FLOATS: chunk_poses <= max(1, 2**20 // rows)
 _QUICK = {"samples": 256, "bootstrap": 20, "trajectories": 8, "mc_samples": 512}  # pipeline.mc_config(quick=True)
 #: seconds per call of the SALib analyses on the reference machine (2 cores, 2026), D = 12 sources
 _MORRIS_S = (0.007, 1e-8)   # a + b T R D, per pose and output

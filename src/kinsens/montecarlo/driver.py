@@ -120,14 +120,22 @@ class _Merger:
         return out
 
 
-def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: int = 2**21) -> int:
+#: floats of sample rows x poses per chunk; a chunk's working set (FK temporaries, outputs, the Sobol
+#: estimator's copies) is ~16x that (measured: 2 poses x 917,504 rows, 266 MB traced), so at N = 2^16 this
+#: is one pose per chunk, ~130 MB per worker
+CHUNK_FLOATS = 2**20
+
+
+def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: int = CHUNK_FLOATS) -> int:
     """Poses per chunk: at most ``max_floats // rows`` (memory), in a number of chunks that is a multiple of the workers.
 
     ``ceil(n_poses / size)`` chunks of the memory bound are rounded up to a
     multiple of ``n_workers`` and the poses shared out evenly, so every worker
     gets the same number of (nearly equal) chunks and none idles at the end
-    (105 poses, 2 workers: 4 chunks of 27, 27, 27, 24 poses instead of 3 of 36,
-    36, 33). Results do not depend on the chunking (bit-identical).
+    (the flagship, 105 poses of 57,760 rows, 2 workers: 6 chunks of 18 poses,
+    the last of 15, instead of 6 of 18 and 15 by the memory bound alone; at the
+    former bound of 2^21 floats, 4 chunks of 27 instead of 3 of 36, one worker
+    idle for the last). Results do not depend on the chunking (bit-identical).
     """
     bound = max(1, int(max_floats // max(rows, 1)))
     n_chunks = -(-n_poses // bound)
