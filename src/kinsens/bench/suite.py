@@ -1,6 +1,6 @@
 """Benchmark suite: kinsens against baselines measured in the same run.
 
-``kinsens bench [--quick] [--out DIR]`` runs nine cases and writes
+``kinsens bench [--quick] [--out DIR]`` runs thirteen cases and writes
 ``bench.json`` (machine facts, package versions, every figure with its median,
 minimum and maximum over repeats) and ``bench.md`` (a readable table with the
 ratios and whether each target is met). Absolute times are noisy on shared
@@ -26,7 +26,7 @@ process tree, in the same run**:
    (:func:`kinsens.montecarlo.run_monte_carlo`, sobol, closed-loop) over an 8x
    (or wider) range of ``N x poses`` (log-log least-squares slope), and the
    speed-up of ``n_jobs=2`` over ``n_jobs=1``.
-5. *Memory* -- peak RSS of the ``N = 2^16 x 1000``-pose Monte-Carlo study in a
+5. *Memory* -- peak PSS (target) and RSS of the ``N = 2^16 x 1000``-pose Monte-Carlo study in a
    subprocess (the whole process tree, sampled, and the largest process).
 6. *Generic loop closure* --
    :func:`kinsens.mechanisms.closure.par2_perturbed_position` (the generic
@@ -43,6 +43,8 @@ process tree, in the same run**:
    machines of the KUKA KR 16-2 URDF (position measurement at 50 poses, 27
    base parameters, residual at 60 poses), against the same function called
    once per machine (timed on a few machines, extrapolated; no target).
+10-13. *Morris*, *start-up*, *dask* and the *cluster projection*: see
+   :mod:`kinsens.bench.scale`.
 
 ``main_bench(only=[...])`` runs some cases only (the probes always run).
 
