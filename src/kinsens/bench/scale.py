@@ -39,10 +39,18 @@ PROJ_LINK_BPS = 10e9 / 8
 HEAVY = ("SALib", "scipy.stats", "matplotlib", "dask", "pandas")
 
 
-def _stats(values, unit=""):
-    from kinsens.bench.suite import stats
+#: helpers of kinsens.bench.suite (``stats``, ``child_env``, ``profile``), set by :func:`use` (this module
+#: does not import the suite, which imports it)
+_TOOLS: dict = {}
 
-    return stats(values, unit)
+
+def use(**tools) -> None:
+    """Register the suite's helpers: ``stats(values, unit)``, ``child_env()``, ``profile(fn)``."""
+    _TOOLS.update(tools)
+
+
+def _stats(values, unit=""):
+    return _TOOLS["stats"](values, unit)
 
 
 # --------------------------------------------------------------------------- #
@@ -97,9 +105,7 @@ def case_morris(s, spec) -> dict:
                       "vs_salib_median_cpu": c_salib / float(np.median(cpu))},
            "values": {"max_rel_diff": worst}}
     if res["ratios"]["vs_salib"] < 50.0:
-        from kinsens.bench.suite import _profile
-
-        res["profile"] = _profile(lambda: morris_indices(X, Y, num_resamples=R, seed=seeds[:, None]))
+        res["profile"] = _TOOLS["profile"](lambda: morris_indices(X, Y, num_resamples=R, seed=seeds[:, None]))
     return res
 
 
@@ -120,9 +126,7 @@ _STARTUP_PROBE = (
 
 
 def case_startup(s) -> dict:
-    from kinsens.bench.suite import _child_env
-
-    env = _child_env()
+    env = _TOOLS["child_env"]()
     walls = []
     for _ in range(max(3, s.repeats)):
         t0 = time.perf_counter()
@@ -213,7 +217,7 @@ def case_dask(s, spec, ctx) -> dict:
 # --------------------------------------------------------------------------- #
 def case_projection(s, spec, ctx, dask_case: dict | None) -> dict:
     from kinsens.montecarlo.designs import sample_methods
-    from kinsens.montecarlo.driver import _Merger
+    from kinsens.montecarlo.driver import ChunkMerger
     from kinsens.montecarlo.kernel import chunk_task
     from kinsens.montecarlo.result import aggregate
     from kinsens.pipeline import mc_config
@@ -245,7 +249,7 @@ def case_projection(s, spec, ctx, dask_case: dict | None) -> dict:
     # parent: placing and aggregating a workspace of chunk results (per pose)
     reps = max(1, ws.n_poses // p)
     t0 = time.perf_counter()
-    m = _Merger(reps * p)
+    m = ChunkMerger(reps * p)
     for i in range(reps):
         m.add(slice(i * p, (i + 1) * p), part)
     pp = m.result()

@@ -1102,7 +1102,7 @@ def _case_study(s: BenchSettings, spec, study_path: Path) -> dict:
                    / fig["kinsens_peak_rss"]["median"]},
         "values": {"flagship_s": fig["kinsens_study"]["median"]},
     }
-    if res["ratios"]["vs_salib"] < 20.0 and not s.quick:
+    if res["ratios"]["vs_salib"] < 40.0 and not s.quick:
         pr = _run_child("study", {"study": str(study_path), "samples": s.study_samples, "quick": s.study_quick,
                                   "profile": True}, sample_memory=False)
         res["profile"] = pr["profile"]
@@ -1133,7 +1133,9 @@ def _case_scaling(s: BenchSettings, spec, ctx) -> dict:
 
     n_big = s.scaling_samples[-1]
     rows = n_big * (D + 2)
-    default_chunk = max(1, int(2**21 // rows))
+    from kinsens.montecarlo.driver import balanced_chunk_poses
+
+    default_chunk = balanced_chunk_poses(P, rows, 2)  # the driver's default at n_jobs = 2
     n_chunks = math.ceil(P / default_chunk)
     even_chunk = math.ceil(P / 8)
 
@@ -1164,10 +1166,10 @@ def _case_scaling(s: BenchSettings, spec, ctx) -> dict:
                    "slope_n_jobs2_8chunks": loglog_slope(work, [float(np.median(t2e[n]))
                                                                 for n in s.scaling_samples])},
     }
-    if not 0.9 <= slope <= 1.1:
+    if not 0.95 <= slope <= 1.05:
         res["profile_small"] = _profile(run(s.scaling_samples[0], 1))
         res["profile_large"] = _profile(run(n_big, 1))
-    if res["ratios"]["speedup"] < 1.6:
+    if res["ratios"]["speedup"] < 1.8:
         # Amdahl: the part of the n_jobs=1 run outside the per-chunk tasks stays serial in the parent
         pr = cProfile.Profile()
         fn = run(n_big, 1)
@@ -1649,7 +1651,7 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt):
             f"in this process, whose multi-threaded OpenBLAS gemm stalls under load (see the n_jobs = 1 spread), "
             f"while loky workers use one BLAS thread each. This ratio does not show parallel efficiency.")
     if not t["speedup@scaling"]["met"]:
-        why = [f"**Speed-up target missed** ({_value_text(t['speedup@scaling'])} < 1.6×)."]
+        why = [f"**Speed-up target missed** ({_value_text(t['speedup@scaling'])} < 1.8×)."]
         v = sc["values"]
         if "amdahl_bound_2_workers" in v:
             why.append(f"Profile of the n_jobs = 1 run (below): {100 * v['serial_fraction']:.0f} % of its time is "
@@ -1658,9 +1660,9 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt):
                        f"caps two workers at {v['amdahl_bound_2_workers']:.2f}× (Amdahl). Besides, the n_jobs = 1 "
                        f"reference runs its bootstrap gemm with multi-threaded BLAS on both CPUs (stall ratio "
                        f"{stall:.1f}×: below 1 means the in-process gemm was faster than one thread).")
-        if cap < 1.6:
+        if cap < 1.8:
             why.append(f"The machine caps it: a CPU-bound loop run as two processes at once gets {cap:.2f}× "
-                       f"the throughput of one (probe), so no n_jobs = 2 run can reach 1.6× here.")
+                       f"the throughput of one (probe), so no n_jobs = 2 run can reach 1.8× here.")
         if ss["default_chunks"] % 2:
             why.append(f"The default chunking gives {ss['default_chunks']} chunk(s) for 2 workers, so one "
                        f"worker idles for part of the run.")
@@ -1888,6 +1890,7 @@ def main_bench(quick: bool = False, out: Path = Path("reports/bench"), quiet: bo
     report["probes"]["parallel"] = _probe_parallel(s.probe_seconds)
     report["probes"]["blas"] = _probe_blas(0.5 if s.quick else 1.5)
     hex_ctx = []  # built on first use
+    _scale.use(stats=stats, child_env=_child_env, profile=_profile)
 
     def hexapod():
         if not hex_ctx:

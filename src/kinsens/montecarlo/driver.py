@@ -47,7 +47,7 @@ from kinsens.montecarlo.result import (
 )
 from kinsens.seeds import spawn, study_seeds
 
-__all__ = ['Progress', 'balanced_chunk_poses', 'run_monte_carlo']
+__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'run_monte_carlo']
 
 # --------------------------------------------------------------------------- #
 # driver
@@ -71,7 +71,7 @@ class Progress:
             sys.stderr.flush()
 
 
-class _Merger:
+class ChunkMerger:
     """Per-pose results placed into whole-workspace arrays as the chunks arrive, in any order.
 
     Each chunk's arrays are copied into their pose slice of arrays allocated at
@@ -206,7 +206,7 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
         checkpoint.reused += len(plan) - len(todo)
     tasks = (delayed(chunk_task)(mech, model, q[c], J[c], active, X, r_index, pose_seeds[c], config, conv_sizes)
              for c in todo)
-    merged = _Merger(len(q))
+    merged = ChunkMerger(len(q))
     for c, part in plan:
         if part is not None:
             merged.add(c, part)
