@@ -132,10 +132,10 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
     ``ceil(n_poses / size)`` chunks of the memory bound are rounded up to a
     multiple of ``n_workers`` and the poses shared out evenly, so every worker
     gets the same number of (nearly equal) chunks and none idles at the end
-    (the flagship, 105 poses of 57,760 rows, 2 workers: 6 chunks of 18 poses,
-    the last of 15, instead of 6 of 18 and 15 by the memory bound alone; at the
-    former bound of 2^21 floats, 4 chunks of 27 instead of 3 of 36, one worker
-    idle for the last). Results do not depend on the chunking (bit-identical).
+    (105 poses at a bound of 36 poses per chunk, 2 workers: 4 chunks of at most
+    27 poses instead of 36, 36, 33, after which one worker idles; the flagship
+    at the 2^20 bound has 6 chunks of at most 18 poses either way). Results do
+    not depend on the chunking (bit-identical).
     """
     bound = max(1, int(max_floats // max(rows, 1)))
     n_chunks = -(-n_poses // bound)
