@@ -56,7 +56,7 @@ def seed_int(seed: SeedLike) -> int:
 
 # named children of the study seed (fixed order: adding one never shifts the others)
 _SEED_SLOTS = {"sobol": 0, "morris": 1, "efast": 2, "delta": 3, "bootstrap": 4, "pose": 5, "design": 6, "stats": 7,
-               "workspace": 8, "points": 9, "calibration": 10}
+               "workspace": 8, "points": 9, "calibration": 10, "calibration_gsa": 11}
 
 
 def study_seeds(seed) -> dict:

@@ -141,6 +141,18 @@ def _before_after(mech, model, q, dp, dp_model):
     return e1, e1 - e2
 
 
+def _measured_error(mech, model, q, dp, rows):
+    """The exact error of the measured output rows, ``(e[rows], ok)``; a position measurement of an arm with
+    :meth:`perturbed_transform` skips the orientation (the same numbers as ``mech.error``, less work)."""
+    position_rows = [k for g, r in mech.group_rows() if g.name == "position" for k in r]
+    if hasattr(mech, "perturbed_transform") and list(rows) == position_rows:
+        _, p1 = mech.perturbed_transform(q, dp)
+        _, p0 = mech.perturbed_transform(q, np.zeros((1, mech.n_sources)))
+        return np.moveaxis(p1 - p0, -1, 0), np.ones(p1.shape[:2], dtype=bool)
+    e, ok = mech.error(model, q, dp)
+    return e[rows], ok
+
+
 @single_blas_thread
 def simulate_calibration(mech, measure_poses, eval_poses, dp, *, measure="pose", noise_mm=DEFAULT_NOISE_MM,
                          noise_rad=DEFAULT_NOISE_RAD, seed=None, noise=None, identifiability=None,
@@ -189,8 +201,8 @@ def simulate_calibration(mech, measure_poses, eval_poses, dp, *, measure="pose",
                          f"cannot tell what is identifiable). Add measurement poses.")
     J = identification_jacobian(mech, qm, ident.measure, model)
     if exact:
-        e, ok = mech.error(model, qm, dp)
-        y = e[rows].transpose(2, 1, 0).reshape(S, m)             # row i k + o
+        e, ok = _measured_error(mech, model, qm, dp, rows)
+        y = e.transpose(2, 1, 0).reshape(S, m)                   # row i k + o
         assembled = ok.all(axis=0)
     else:
         y = dp @ J.T
@@ -304,11 +316,14 @@ def calibration_verdict(shares: pd.DataFrame, group: str = "position", *, remove
 
 def calibration_sweep(mech, eval_poses, dp, *, n_poses=(10, 20, 50), noise_factors=(0.5, 1.0, 2.0),
                       measure="pose", noise_mm=DEFAULT_NOISE_MM, noise_rad=DEFAULT_NOISE_RAD, seed=None,
-                      scale=None, exact=True, model="chain-sum") -> pd.DataFrame:
+                      scale=None, exact=True, model="chain-sum", sample_poses=None) -> pd.DataFrame:
     """Residual after calibration vs the number of measurement poses and the noise.
 
-    For every ``N`` in ``n_poses`` the measurement poses are ``N`` joint-space
-    poses sampled within the limits (a child of ``seed``); for every factor
+    For every ``N`` in ``n_poses`` the measurement poses are ``sample_poses(N,
+    child seed)`` (a child of ``seed``; default :meth:`sample_poses` of a
+    joint-space arm: uniform within the limits; a task-space machine needs a
+    sampler, e.g. scrambled Sobol' points of its workspace box solved by
+    inverse kinematics, as the pipeline does); for every factor
     ``f`` in ``noise_factors`` the noise is ``(f noise_mm, f noise_rad)``. The
     same machines ``dp`` are calibrated each time. Returns one row per
     ``(n_poses, noise, group)``: the statistics of the residual norm
@@ -316,11 +331,16 @@ def calibration_sweep(mech, eval_poses, dp, *, n_poses=(10, 20, 50), noise_facto
     """
     from kinsens.seeds import spawn
 
+    if sample_poses is None:
+        if mech.task_space:
+            raise ValueError(f"calibration_sweep needs a 'sample_poses' function for the task-space mechanism "
+                             f"{mech.name!r} (measurement poses in its workspace).")
+        sample_poses = mech.sample_poses
     ns = list(n_poses)
     seeds = spawn(seed, 2 * len(ns))
     rows = []
     for i, N in enumerate(ns):
-        qm = mech.sample_poses(int(N), seeds[2 * i])
+        qm = np.atleast_2d(np.asarray(sample_poses(int(N), seeds[2 * i]), dtype=float))
         ident = None
         for j, f in enumerate(noise_factors):
             nm, nr = f * noise_mm, f * noise_rad

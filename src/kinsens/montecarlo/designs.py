@@ -9,7 +9,7 @@ import numpy as np
 from kinsens._validation import check_int, check_power_of_two
 from kinsens.seeds import seed_int
 
-__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'sample_methods']
+__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'grouped_saltelli', 'sample_methods']
 
 #: methods evaluated at every workspace pose
 WORKSPACE_METHODS = ("sobol", "morris")
@@ -101,3 +101,34 @@ def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> dict:
     return out
 
 
+
+
+def grouped_saltelli(problem: dict, N: int, seed) -> np.ndarray:
+    """The Saltelli design of ``SALib.sample.sobol.sample(problem, N, calc_second_order=False, scramble=True,
+    seed=seed)`` for a problem with ``groups``, vectorised (SALib builds it in a Python loop over
+    ``N x (G + 2) x D`` entries: seconds for a few hundred inputs).
+
+    ``problem`` is a SALib problem (``num_vars``, ``names``, ``bounds``, optional ``dists``) with
+    ``groups``: one group name per input. Rows come in blocks of ``G + 2`` (``G`` distinct groups in the
+    order of first appearance): ``A``, then ``A`` with every input of group ``k`` taken from ``B`` for
+    ``k = 1..G``, then ``B`` -- so :func:`kinsens.gsa.sobol.saltelli_indices` with ``D = G`` gives one index
+    per group. Equal to SALib's sample (tested).
+    """
+    from scipy.stats import qmc
+    from SALib.util import scale_samples
+
+    D = int(problem["num_vars"])
+    groups = list(problem["groups"])
+    if len(groups) != D:
+        raise ValueError(f"The 'problem' parameter of grouped_saltelli must give one group per input ({D}). "
+                         f"Got {len(groups)} instead.")
+    check_power_of_two(N, "N", "grouped_saltelli", minimum=2)
+    names = list(dict.fromkeys(groups))
+    member = np.array([[g == k for g in groups] for k in names])          # (G, D)
+    base = qmc.Sobol(d=2 * D, scramble=True, seed=seed).random(N)
+    A, B = base[:, :D], base[:, D:]
+    X = np.empty((N, len(names) + 2, D))
+    X[:, 0] = A
+    X[:, 1:-1] = np.where(member[None], B[:, None, :], A[:, None, :])
+    X[:, -1] = B
+    return scale_samples(X.reshape(-1, D), problem)
