@@ -172,3 +172,53 @@ def test_par2_sweep_follows_the_least_squares_scaling():
             pred[(N, f)] = mean
     assert pred[(20, 4.0)] / pred[(20, 1.0)] == pytest.approx(16.0, rel=1e-9)
     assert pred[(20, 1.0)] / pred[(80, 1.0)] == pytest.approx(4.0, rel=0.15)
+
+
+# --------------------------------------------------------------------------- #
+# the pipeline: Python API, frames, report lines, bad input
+# --------------------------------------------------------------------------- #
+def _par2_study(**over):
+    import kinsens
+
+    kw = dict(mechanism={"type": "par2"}, workspace={"x": [-175.0, 175.0], "z": [485.0, 635.0], "grid": [5, 3]},
+              tolerances={"linear": 0.1, "angular": 0.1},
+              analysis={"models": ["closed-loop"], "methods": ["sobol"], "samples": 32, "bootstrap": 10,
+                        "convergence": False},
+              design={"vital": ["Lb1", "Lb2", "phi21", "phi22"], "mc_samples": 64}, run={"n_jobs": 1},
+              calibration={"measure": "position", "poses": 10, "sweep_poses": [10, 20], "sweep_noise": [1.0, 2.0]},
+              seed=7)
+    kw.update(over)
+    return kinsens.Study(**kw)
+
+
+def test_study_api_gives_the_residual_indices_and_the_parallel_sweep():
+    from kinsens.report.html import _cal_gsa_lines, _num
+
+    res = _par2_study().run()
+    g = res.frames["calibration_gsa"]
+    assert list(g.columns) == ["model", "stage", "group", "output", "source", "index", "value", "conf", "variance"]
+    assert len(g) == 2 * 2 * 13 and set(g["stage"]) == {"before", "after"} and set(g["output"]) == {"norm"}
+    assert res.results[("calibration_gsa", "closed-loop")].n_rows == 32 * 15
+    sw = res.frames["calibration_sweep"]
+    assert sorted(set(sw["n_poses"])) == [10, 20] and len(sw) == 4
+    (line,) = _cal_gsa_lines(res)
+    noise = g[(g["stage"] == "after") & (g["source"] == NOISE) & (g["index"] == "ST")].iloc[0]
+    assert f"the measurement noise has ST {_num(noise['value'], 3)} ± {_num(noise['conf'], 2)}" in line
+    # the same seed, the same numbers
+    assert _par2_study().run().frames["calibration_gsa"].equals(g)
+
+
+def test_bad_calibration_input_is_one_study_error():
+    from kinsens import StudyError
+
+    an = {"models": ["closed-loop"], "methods": [], "samples": 32}
+    with pytest.raises(StudyError, match=r"calibration.*samples.*applies when \[analysis\] methods include"):
+        _par2_study(analysis=an, calibration={"measure": "position", "samples": 64})
+    with pytest.raises(StudyError, match=r"calibration.*samples.*power of 2"):
+        _par2_study(calibration={"measure": "position", "samples": 48})
+    poses = {"poses": [[0.0, 500.0], [50.0, 550.0], [-50.0, 600.0], [100.0, 520.0], [-100.0, 620.0],
+                       [20.0, 560.0]]}
+    study = _par2_study(workspace=poses, points={"poses": [[0.0, 500.0]]},
+                        calibration={"measure": "position", "sweep_poses": [10]})
+    with pytest.raises(StudyError, match=r"calibration.*sweep_poses.*workspace box"):
+        study.run()

@@ -132,6 +132,9 @@ class Study:
         The ``[workspace]`` and ``[tolerances]`` tables (mm, deg).
     points, analysis, design, run : dict, optional
         The other tables of a study file; defaults as in a file.
+    calibration : dict, optional
+        The ``[calibration]`` table (docs/calibration.md): identifiability, simulated calibration, and with
+        the ``sobol`` method the Sobol indices of the residual (``frames["calibration_gsa"]``).
     name : str
         Names the output folder when written by the CLI.
     seed : int
@@ -142,7 +145,7 @@ class Study:
 
     def __init__(self, *, mechanism, workspace: dict, tolerances: dict, points: dict | None = None,
                  analysis: dict | None = None, design: dict | None = None, run: dict | None = None,
-                 name: str = "study", seed: int = 0, description: str = ""):
+                 calibration: dict | None = None, name: str = "study", seed: int = 0, description: str = ""):
         from kinsens.study.spec import spec_from_table
 
         instance = None
@@ -150,7 +153,8 @@ class Study:
             instance, mechanism = mechanism, {"type": mechanism.name}
         raw = {"study": {"name": name, "seed": seed, "description": description}, "mechanism": mechanism,
                "workspace": workspace, "tolerances": tolerances}
-        for key, table in (("points", points), ("analysis", analysis), ("design", design), ("run", run)):
+        for key, table in (("points", points), ("analysis", analysis), ("design", design), ("run", run),
+                           ("calibration", calibration)):
             if table is not None:
                 raw[key] = table
         text = json.dumps(raw, indent=1, sort_keys=True, default=repr)
@@ -404,7 +408,7 @@ def _calibration(ctx: StudyResult, cal: dict) -> None:
     noise = {"noise_mm": cal["noise_mm"], "noise_rad": cal["noise_arcsec"] / ARCSEC_PER_RAD}
     n_machines = ctx.mc_design_samples or spec.mc_samples
     dp = ctx.tolerances.sample(min(n_machines, 512) if ctx.quick else n_machines, rng)
-    ident, summ, verdict, spectrum, sweep = [], [], [], [], []
+    ident, summ, verdict, spectrum, sweep, gsa = [], [], [], [], [], []
     for model in spec.models:
         idf = analyse(mech, qm, cal["measure"], scale=ctx.tolerances, model=model, **noise)
         if idf.row_limited:
@@ -425,11 +429,13 @@ def _calibration(ctx: StudyResult, cal: dict) -> None:
                                     scale=ctx.tolerances, model=model, **noise)
         for g in mech.output_groups:
             verdict.append(calibration_verdict(shares, g.name).assign(model=model, group=g.name))
-        if cal.get("sweep_poses") and not mech.task_space:
+        if "sobol" in spec.methods:  # what still matters after calibrating: Sobol indices of the residual
+            gsa.append(_residual_sobol(ctx, cal, qm, idf, model, noise).frame.assign(model=model))
+        if cal.get("sweep_poses"):
             sweep.append(calibration_sweep(mech, ws.q, dp[:256], n_poses=tuple(cal["sweep_poses"]),
                                            noise_factors=tuple(cal.get("sweep_noise", (0.5, 1.0, 2.0))),
                                            measure=cal["measure"], seed=rng, scale=ctx.tolerances, model=model,
-                                           **noise).assign(model=model))
+                                           sample_poses=_sweep_sampler(ctx), **noise).assign(model=model))
 
     def first(frames, lead):
         f = pd.concat(frames, ignore_index=True)
@@ -441,6 +447,61 @@ def _calibration(ctx: StudyResult, cal: dict) -> None:
     ctx.frames["calibration_verdict"] = first(verdict, ["model", "group"])
     if sweep:
         ctx.frames["calibration_sweep"] = first(sweep, ["model"])
+    if gsa:
+        ctx.frames["calibration_gsa"] = first(gsa, ["model"])
+
+
+#: largest residual-Sobol design (machines x inputs, float64 values) the calibration stage builds: 1 GiB
+MAX_RESIDUAL_DESIGN_FLOATS = 2**27
+
+
+def _residual_sobol(ctx: StudyResult, cal: dict, qm, idf, model: str, noise: dict):
+    """Sobol indices of the error before and after calibration, the measurement noise as one group
+    (:func:`kinsens.calibration.residual.residual_sobol`), from the study seed's ``calibration_gsa`` slot:
+    the same machines and noise draws for every model."""
+    from kinsens.calibration.residual import residual_sobol
+
+    spec, cfg = ctx.spec, ctx.mc_config
+    n = cal.get("samples") or cfg.samples
+    if ctx.quick:
+        n = min(n, 256)
+    n_act = int(ctx.tolerances.active.sum())
+    n_noise = idf.n_rows
+    floats = n * (n_act + 3) * (n_act + n_noise)
+    if floats > MAX_RESIDUAL_DESIGN_FLOATS:
+        raise StudyError(spec.path, "calibration", f"asks for a residual Sobol design of {n} x {n_act + 3} machines "
+                         f"x {n_act + n_noise} inputs ({n_act} sources, {n_noise} noise coordinates) = "
+                         f"{floats * 8 / 2**30:.1f} GiB, above the 1 GiB bound. Lower 'samples' (or the "
+                         "measurement poses).", key="samples")
+    backend = "loky" if cfg.backend == "dask" else cfg.backend  # runs before the dask client exists
+    res = residual_sobol(ctx.mechanism, qm, ctx.workspace.q, ctx.tolerances, samples=n, measure=cal["measure"],
+                         seed=study_seeds(spec.seed)["calibration_gsa"], bootstrap=cfg.bootstrap,
+                         conf_level=cfg.conf_level, identifiability=idf, model=model, n_jobs=cfg.n_jobs,
+                         backend=backend, **noise)
+    ctx.results[("calibration_gsa", model)] = res
+    return res
+
+
+def _sweep_sampler(ctx: StudyResult):
+    """How the calibration sweep draws N measurement poses: joint space within the limits (serial arms), or
+    scrambled Sobol' points in the workspace box (task-space machines; StudyError if the workspace has no box
+    or a point is unreachable)."""
+    mech, w = ctx.mechanism, ctx.spec.workspace
+    if not mech.task_space:
+        return None
+    if "ranges" not in w:
+        raise StudyError(ctx.spec.path, "calibration", "sweep_poses draws measurement poses in the workspace box, "
+                         "and this workspace is a list of poses: give [workspace] ranges, or drop sweep_poses.",
+                         key="sweep_poses")
+
+    def sample(n, seed):
+        try:
+            return task_box(mech, w["ranges"], samples=n, fixed=w["fixed"], seed=seed).q
+        except (UnreachableError, SingularPoseError) as exc:
+            raise StudyError(ctx.spec.path, "calibration", f"sweep_poses: a measurement pose drawn in the "
+                             f"workspace box is not reachable: {exc}", key="sweep_poses") from None
+
+    return sample
 
 
 def _dask_client(scheduler):

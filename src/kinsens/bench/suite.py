@@ -40,9 +40,10 @@ process tree, in the same run**:
    ``kinsens.load_study("studies/gough_stewart.toml").run(n_jobs=2)`` in a
    subprocess, with its stage timings.
 9. *Calibration* -- :func:`kinsens.calibration.simulate_calibration` of 4096
-   machines of the KUKA KR 16-2 URDF (position measurement at 50 poses, 27
-   base parameters, residual at 60 poses), against the same function called
-   once per machine (timed on a few machines, extrapolated; no target).
+   machines of the KUKA KR 16-2 URDF (full-pose measurement at 50 poses, 30
+   base parameters: the issue's acceptance case; residual at 60 poses),
+   against the same function called once per machine (timed on a few
+   machines, extrapolated; no target).
 
 ``main_bench(only=[...])`` runs some cases only (the probes always run).
 
@@ -1379,14 +1380,14 @@ def _case_calibration(s: BenchSettings) -> dict:
     qm, qe = arm.sample_poses(50, rng), arm.sample_poses(60, rng)
     dp = tol.sample(s.calibration_machines, rng)
     noise = {"noise_mm": 0.01, "noise_rad": 5.0 / ARCSEC_PER_RAD}
-    kw = {"measure": "position", "scale": tol, **noise}
+    kw = {"measure": "pose", "scale": tol, **noise}  # 4R + 2P + 6 = 30 base parameters
     run = lambda: simulate_calibration(arm, qm, qe, dp, seed=7, **kw)  # noqa: E731
     t_run = []
     for _ in range(2 if s.quick else 3):
         t_run += _repeat(run, 1)
     res = run()
     t0 = time.perf_counter()
-    ident = analyse(arm, qm, "position", scale=tol, **noise)
+    ident = analyse(arm, qm, kw["measure"], scale=tol, **noise)
     t_ident = time.perf_counter() - t0
     # baseline: the same function called once per machine (the identifiability analysis done once, reused)
     m = s.calibration_loop_machines
@@ -1401,7 +1402,7 @@ def _case_calibration(s: BenchSettings) -> dict:
            "per_machine_loop_subset": stats([t_loop], "s"),
            "per_machine_loop_extrapolated": stats([loop_total], "s")}
     return {
-        "setup": {"urdf": str(urdf), "sources": int(arm.n_sources), "machines": len(dp), "measure": "position",
+        "setup": {"urdf": str(urdf), "sources": int(arm.n_sources), "machines": len(dp), "measure": kw["measure"],
                   "measure_poses": len(qm), "eval_poses": len(qe), "noise_mm": noise["noise_mm"],
                   "noise_arcsec": 5.0, "base_parameters": int(res.identifiability.base_index.size),
                   "loop_machines": m},
@@ -1731,7 +1732,8 @@ def _notes_new(report, c, t, notes):
             f"`kinsens.calibration.simulate_calibration` on the KUKA KR 16-2 URDF (tip `tool0`, off-axis target "
             f"[60, 0, 120] mm; {se['sources']} sources, tolerances 0.05 mm / 0.01 deg as in "
             f"`kr16_calibration.toml`) for {se['machines']:,} machines: identifiability analysis, exact "
-            f"position measurement at {se['measure_poses']} random poses with {se['noise_mm']} mm noise, "
+            f"{se['measure']} measurement at {se['measure_poses']} random poses with {se['noise_mm']} mm / "
+            f"{se['noise_arcsec']} arcsec noise, "
             f"least-squares identification of the {se['base_parameters']} base parameters, exact residual at "
             f"{se['eval_poses']} workspace poses (position RMS {_g(v['position_rms_before_mm'])} mm before, "
             f"{_g(v['position_rms_after_mm'])} mm after). Baseline (no target): the same function called once "

@@ -623,7 +623,8 @@ def report_figures(ctx) -> dict:
 # --------------------------------------------------------------------------- #
 # calibration figures (issue 10)
 # --------------------------------------------------------------------------- #
-__all__ += ["calibration_errors", "calibration_figure_jobs", "calibration_spectrum", "calibration_sweep_plot"]
+__all__ += ["calibration_errors", "calibration_figure_jobs", "calibration_gsa_plot", "calibration_spectrum",
+            "calibration_sweep_plot"]
 
 ARCSEC_PER_RAD = 180.0 / np.pi * 3600.0
 
@@ -766,6 +767,44 @@ def calibration_sweep_plot(sweep, stat="rms"):
     return fig
 
 
+def calibration_gsa_plot(gsa, model=None, top=20):
+    """Total Sobol index (ST) of the error norm before (dark) and after calibration (light) per source, with
+    the bootstrap half-widths, one panel per output group: what still matters on a calibrated machine.
+    ``gsa`` is the calibration_gsa.csv frame; ``model`` (default: ``closed-loop`` if present, else the first);
+    the ``top`` sources by their larger ST, and the measurement noise, are shown."""
+    models = list(dict.fromkeys(gsa["model"]))
+    model = model or ("closed-loop" if "closed-loop" in models else models[0])
+    st = gsa[(gsa["model"] == model) & (gsa["index"] == "ST")]
+    groups = list(dict.fromkeys(st["group"]))
+    tabs = {g: st[st["group"] == g].pivot_table(index="source", columns="stage", values=["value", "conf"],
+                                                 sort=False) for g in groups}
+    n_show = max(min(top, len(t)) for t in tabs.values()) + 1
+    fig, axes = _subplots(1, len(groups), figsize=(min(5.4 * len(groups), MAX_WIDTH_IN), 1.2 + 0.24 * n_show),
+                          squeeze=False)
+    for ax, g in zip(axes[0], groups):
+        t = tabs[g]
+        v = t["value"].reindex(columns=["before", "after"])
+        c = t["conf"].reindex(columns=["before", "after"])
+        order = v.drop(index="noise", errors="ignore").max(axis=1).fillna(0).sort_values(ascending=False)
+        shown = list(order.index[:top]) + (["noise"] if "noise" in v.index else [])
+        hidden = len(order) - min(top, len(order))
+        y = np.arange(len(shown))[::-1]
+        for k, (stage, alpha) in enumerate((("before", 1.0), ("after", 0.45))):
+            ax.barh(y + (0.2 if k == 0 else -0.2), v.loc[shown, stage].to_numpy(dtype=float), 0.4,
+                    xerr=c.loc[shown, stage].to_numpy(dtype=float), color=MODEL_COLORS.get(model, "#555555"),
+                    alpha=alpha, edgecolor="k", lw=0.4, error_kw={"lw": 0.8}, label=f"{stage} calibration")
+        ax.set_yticks(y, shown)
+        ax.set_xlabel(f"ST of the {g} error norm (Gamboa over the workspace)", fontsize=FONT)
+        ax.tick_params(labelsize=FONT)
+        ax.grid(axis="x", alpha=0.3)
+        ax.set_xlim(left=0)
+        ax.set_title(f"{g}, {model}" + (f" (top {top}; {hidden} smaller not shown)" if hidden else ""),
+                     fontsize=FONT + 1)
+        ax.legend(fontsize=FONT, loc="best", framealpha=0.9)
+    fig.tight_layout()
+    return fig
+
+
 def calibration_figure_jobs(ctx) -> dict:
     """Builders of the calibration figures (only those whose frames exist)."""
     jobs = {}
@@ -781,4 +820,6 @@ def calibration_figure_jobs(ctx) -> dict:
         jobs["fig_calibration_errors"] = lambda: calibration_errors(f["calibration"])
     if "calibration_sweep" in f and len(f["calibration_sweep"]):
         jobs["fig_calibration_sweep"] = lambda: calibration_sweep_plot(f["calibration_sweep"])
+    if "calibration_gsa" in f and len(f["calibration_gsa"]):
+        jobs["fig_calibration_gsa"] = lambda: calibration_gsa_plot(f["calibration_gsa"])
     return jobs

@@ -1146,6 +1146,10 @@ FIGURE_TEXT.update({
                               "over the workspace poses and machines (log scale; orientation in arcsec).",
     "fig_calibration_sweep": "RMS residual after calibration versus the number of measurement poses, one line per "
                              "measurement noise level (log-log); dotted: the RMS error before calibration.",
+    "fig_calibration_gsa": "Total Sobol index (ST) of the error norm per source before (dark) and after "
+                           "calibration (light), with the bootstrap half-widths, per output group; the measurement "
+                           "noise is one input (its index is 0 before calibration). What is left after "
+                           "calibration is what a calibration cannot see (calibration_gsa.csv).",
 })
 GLOSSARY.update({
     "identifiable / base set": "A calibration can estimate a set of independent combinations of the sources (the "
@@ -1395,6 +1399,41 @@ def _cal_summary_lines(ctx) -> list[str]:
             if diff:
                 lines.append(f"On the {other} model the {g} verdict differs for {_list(diff)} "
                              "(calibration_verdict.csv).")
+    return lines + _cal_gsa_lines(ctx)
+
+
+def _cal_gsa_lines(ctx, top: int = 3) -> list[str]:
+    """What still matters on a calibrated machine (calibration_gsa.csv), per output group of the exact model:
+    the noise's and the largest sources' ST after calibration, and the residual ST of the sources by verdict."""
+    from kinsens.compare.decision import exact_model
+
+    g_all = ctx.frames.get("calibration_gsa")
+    if g_all is None or not len(g_all):
+        return []
+    model = exact_model(list(dict.fromkeys(g_all["model"])))
+    v = ctx.frames["calibration_verdict"]
+    lines = []
+    for g in dict.fromkeys(g_all["group"]):
+        st = g_all[(g_all["model"] == model) & (g_all["group"] == g) & (g_all["index"] == "ST")]
+        after = st[st["stage"] == "after"].set_index("source")
+        before = st[st["stage"] == "before"].set_index("source")
+        if after["value"].isna().all():
+            lines.append(f"{model}, {g}: the Sobol indices of the residual are undefined (a machine of the design "
+                         "cannot assemble; calibration_gsa.csv).")
+            continue
+        srcs = after.drop(index="noise").sort_values("value", ascending=False).head(top)
+        fmt = lambda s, r: f"{s} {_num(r['value'], 3)} ± {_num(r['conf'], 2)}"  # noqa: E731
+        verdict = v[(v["model"] == model) & (v["group"] == g)].set_index("source")["verdict"]
+        by = {w: [s for s in verdict.index if verdict[s] == w] for w in ("calibrate", "tolerance")}
+        txt = (f"What still matters on a calibrated machine ({model}, {g} error norm; calibration_gsa.csv): "
+               f"the measurement noise has ST {_num(after.loc['noise', 'value'], 3)} ± "
+               f"{_num(after.loc['noise', 'conf'], 2)} of the residual, the largest sources "
+               + ", ".join(fmt(s, r) for s, r in srcs.iterrows()))
+        for w, word in (("calibrate", "calibrated"), ("tolerance", "tolerance-only")):
+            if by[w]:
+                txt += (f"; the {len(by[w])} {word} sources hold {_num(after.loc[by[w], 'value'].sum(), 3)} of the "
+                        f"residual's summed ST (before calibration {_num(before.loc[by[w], 'value'].sum(), 3)})")
+        lines.append(txt + ".")
     return lines
 
 
@@ -1499,6 +1538,18 @@ def _sec_calibration(d: _Doc, ctx) -> None:
         d.figure("fig_calibration_sweep")
         d.table(f["calibration_sweep"], "calibration_sweep.csv", "Residual per number of poses and noise.",
                 digits=3, details=f"All {len(f['calibration_sweep'])} rows of calibration_sweep.csv")
+    if "calibration_gsa" in f and len(f["calibration_gsa"]):
+        d.h(3, "What still matters on a calibrated machine")
+        d.p("The Sobol indices of the error left after calibration: one design whose inputs are the error sources "
+            "and the measurement noise (one group of inputs: the noise of every measured coordinate at every "
+            "measurement pose), every machine calibrated from its own noisy measurements; the indices of the error "
+            "norm at every workspace pose are aggregated over the workspace by variance weighting, as the "
+            "pre-calibration indices (docs/calibration.md §4). A source the calibration removes keeps only its "
+            "share of the linearisation floor; a source the measurement cannot see keeps its effect.")
+        d.figure("fig_calibration_gsa")
+        gs = f["calibration_gsa"]
+        d.table(gs, "calibration_gsa.csv", "Sobol indices before and after calibration.", digits=3,
+                details=f"All {len(gs)} rows of calibration_gsa.csv")
     d.h(3, "Calibration verdict")
     d.p("Every claimed or found vital source is <i>negligible</i> (it does not move the evaluated outputs), "
         "<i>calibrate</i> (a calibration of the base set removes at least 99 % of its effect on the evaluated "

@@ -58,7 +58,7 @@ _SCHEMA = {
     "analysis": {"models", "methods", "samples", "second_order", "bootstrap", "conf_level",
                  "morris_levels", "trajectories", "convergence"},
     "design": {"vital", "vital_k", "vital_share", "reduce_factor", "spec_mm", "spec_arcsec", "mc_samples"},
-    "calibration": {"measure", "poses", "noise_mm", "noise_arcsec", "sweep_poses", "sweep_noise"},
+    "calibration": {"measure", "poses", "noise_mm", "noise_arcsec", "sweep_poses", "sweep_noise", "samples"},
     "run": {"n_jobs", "backend", "scheduler", "chunk_poses"},
 }
 _REQUIRED = ("study", "mechanism", "workspace", "tolerances")
@@ -472,7 +472,7 @@ def spec_from_table(raw: dict, path, text: str, *, mechanism=None) -> StudySpec:
     if spec_arcsec is not None and len(mech.output_groups) < 2:
         raise de.err("spec_arcsec", f"applies to mechanisms with orientation outputs; '{kind}' has position only.")
     mc_samples = de.get("mc_samples", 4096, kind="int", check=_bound("design", "mc_samples"))
-    calibration = _calibration(S("calibration"), mech) if "calibration" in raw else None
+    calibration = _calibration(S("calibration"), mech, methods) if "calibration" in raw else None
 
     ru = S("run")
     n_jobs = ru.get("n_jobs", -1, kind="int", check=_n_jobs)
@@ -610,7 +610,7 @@ def _task_points(pt: _Section, mech, kind: str, workspace: dict) -> dict:
     return {"samples": 13}
 
 
-def _calibration(ca: _Section, mech) -> dict:
+def _calibration(ca: _Section, mech, methods=()) -> dict:
     """The [calibration] table (docs/calibration.md)."""
     measures = ["pose", "position"] if len(mech.output_groups) > 1 else ["position"]
     out = {"measure": ca.get("measure", measures[0], kind="str", allowed=measures)}
@@ -634,6 +634,11 @@ def _calibration(ca: _Section, mech) -> dict:
         out["sweep_noise"] = [float(a) for a in sn] if sn is not None else [0.5, 1.0, 2.0]
     elif sn is not None:
         raise ca.err("sweep_noise", "applies together with sweep_poses.")
+    # Saltelli base N of the Sobol indices of the residual (with the sobol method; default [analysis] samples)
+    out["samples"] = ca.get("samples", None, kind="int", check=_pow2)
+    if out["samples"] is not None and "sobol" not in methods:
+        raise ca.err("samples", "applies when [analysis] methods include \"sobol\" (the Sobol indices of the "
+                     "residual error after calibration).")
     return out
 
 
