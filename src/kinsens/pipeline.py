@@ -463,8 +463,8 @@ def _residual_sobol(ctx: StudyResult, cal: dict, qm, idf, model: str, noise: dic
 
     spec, cfg = ctx.spec, ctx.mc_config
     n = cal.get("samples") or cfg.samples
-    if ctx.quick:
-        n = min(n, 256)
+    if ctx.quick:  # a reduced run: at most the Monte-Carlo N (itself <= 256)
+        n = min(n, cfg.samples)
     n_act = int(ctx.tolerances.active.sum())
     n_noise = idf.n_rows
     floats = n * (n_act + 3) * (n_act + n_noise)

@@ -635,8 +635,9 @@ def _calibration(ca: _Section, mech, methods=()) -> dict:
     elif sn is not None:
         raise ca.err("sweep_noise", "applies together with sweep_poses.")
     # Saltelli base N of the Sobol indices of the residual (with the sobol method; default [analysis] samples)
-    out["samples"] = ca.get("samples", None, kind="int", check=_pow2)
-    if out["samples"] is not None and "sobol" not in methods:
+    if ca.has("samples"):
+        out["samples"] = ca.get("samples", kind="int", check=_pow2)
+    if "samples" in out and "sobol" not in methods:
         raise ca.err("samples", "applies when [analysis] methods include \"sobol\" (the Sobol indices of the "
                      "residual error after calibration).")
     return out
