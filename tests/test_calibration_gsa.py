@@ -191,7 +191,7 @@ def _par2_study(**over):
     return kinsens.Study(**kw)
 
 
-def test_study_api_gives_the_residual_indices_and_the_parallel_sweep():
+def test_study_api_gives_the_residual_indices_and_the_parallel_sweep(tmp_path):
     from kinsens.report.html import _cal_gsa_lines, _num
 
     res = _par2_study().run()
@@ -206,6 +206,17 @@ def test_study_api_gives_the_residual_indices_and_the_parallel_sweep():
     assert f"the measurement noise has ST {_num(noise['value'], 3)} ± {_num(noise['conf'], 2)}" in line
     # the same seed, the same numbers
     assert _par2_study().run().frames["calibration_gsa"].equals(g)
+    # the report: its own subsection, the same sentence in report.html and summary.md, the figure from the frame
+    out = res.write(tmp_path / "out", figures=False)
+    page, summary = (out / "report.html").read_text(encoding="utf-8"), (out / "summary.md").read_text()
+    assert "What still matters on a calibrated machine</h3>" in page and f"- {line}" in summary
+    assert (out / "calibration_gsa.csv").is_file()
+    from kinsens.report.figures import calibration_gsa_plot
+
+    fig = calibration_gsa_plot(g)
+    (ax,) = fig.axes
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert labels[-1] == NOISE and len(labels) == 13 and "closed-loop" in ax.get_title()
 
 
 def test_bad_calibration_input_is_one_study_error():
