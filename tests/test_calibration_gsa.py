@@ -233,3 +233,46 @@ def test_bad_calibration_input_is_one_study_error():
                         calibration={"measure": "position", "sweep_poses": [10]})
     with pytest.raises(StudyError, match=r"calibration.*sweep_poses.*workspace box"):
         study.run()
+
+
+BAD_URDF_STUDY = """
+[study]
+name = "bad"
+[mechanism]
+type = "urdf"
+file = "{file}"
+{extra}
+[workspace]
+samples = 6
+[tolerances]
+linear = 0.01
+angular = 0.01
+[calibration]
+measure = "position"
+poses = {poses}
+"""
+
+
+@pytest.mark.parametrize("file,extra,poses,match", [
+    ("nope.urdf", "", 20, r"\[mechanism\] invalid geometry for 'urdf': .*nope.urdf: no such URDF file"),
+    ("broken.urdf", "", 20, r"\[mechanism\] .*broken.urdf: not a well-formed URDF"),
+    ("toy.urdf", 'tip_link = "nowhere"', 20, r"\[mechanism\] .*tip_link 'nowhere' is not a link of the URDF"),
+    ("toy.urdf", 'base_link = "link_3"\ntip_link = "link_1"', 20,
+     r"\[mechanism\] .*tip_link 'link_1' is not below base_link 'link_3'"),
+    ("toy.urdf", "", 3, r"\[calibration\] poses gives 3 measurement poses x 3 measured outputs = 9 equations"),
+], ids=["missing", "malformed", "unknown-link", "not-connected", "too-few-poses"])
+def test_bad_urdf_study_is_one_line_and_writes_nothing(tmp_path, capsys, file, extra, poses, match):
+    """The issue's bad inputs, through the command line: exit 2, one line naming the study file, the section
+    and the key or the link, and no output folder."""
+    import re
+
+    from kinsens.cli import main
+
+    (tmp_path / "toy.urdf").write_text(TOY_URDF)
+    (tmp_path / "broken.urdf").write_text(TOY_URDF[:300])
+    study = tmp_path / "bad.toml"
+    study.write_text(BAD_URDF_STUDY.format(file=file, extra=extra, poses=poses))
+    assert main(["run", str(study), "--out", str(tmp_path / "out"), "--quick", "--no-figures", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(study) in err[0] and re.search(match, err[0]), err
+    assert not (tmp_path / "out").exists()
