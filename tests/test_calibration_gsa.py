@@ -227,6 +227,8 @@ def test_bad_calibration_input_is_one_study_error():
         _par2_study(analysis=an, calibration={"measure": "position", "samples": 64})
     with pytest.raises(StudyError, match=r"calibration.*samples.*power of 2"):
         _par2_study(calibration={"measure": "position", "samples": 48})
+    with pytest.raises(StudyError, match=r"calibration.*sweep_poses cannot be simulated.*too small"):
+        _par2_study(calibration={"measure": "position", "poses": 10, "sweep_poses": [3]}).run()
     poses = {"poses": [[0.0, 500.0], [50.0, 550.0], [-50.0, 600.0], [100.0, 520.0], [-100.0, 620.0],
                        [20.0, 560.0]]}
     study = _par2_study(workspace=poses, points={"poses": [[0.0, 500.0]]},

@@ -432,10 +432,16 @@ def _calibration(ctx: StudyResult, cal: dict) -> None:
         if "sobol" in spec.methods:  # what still matters after calibrating: Sobol indices of the residual
             gsa.append(_residual_sobol(ctx, cal, qm, idf, model, noise).frame.assign(model=model))
         if cal.get("sweep_poses"):
-            sweep.append(calibration_sweep(mech, ws.q, dp[:256], n_poses=tuple(cal["sweep_poses"]),
-                                           noise_factors=tuple(cal.get("sweep_noise", (0.5, 1.0, 2.0))),
-                                           measure=cal["measure"], seed=rng, scale=ctx.tolerances, model=model,
-                                           sample_poses=_sweep_sampler(ctx), **noise).assign(model=model))
+            try:
+                sweep.append(calibration_sweep(mech, ws.q, dp[:256], n_poses=tuple(cal["sweep_poses"]),
+                                               noise_factors=tuple(cal.get("sweep_noise", (0.5, 1.0, 2.0))),
+                                               measure=cal["measure"], seed=rng, scale=ctx.tolerances, model=model,
+                                               sample_poses=_sweep_sampler(ctx), **noise).assign(model=model))
+            except ValueError as exc:  # e.g. a pose count too small to identify anything
+                if isinstance(exc, StudyError):
+                    raise
+                raise StudyError(spec.path, "calibration", f"sweep_poses cannot be simulated: {exc}",
+                                 key="sweep_poses") from None
 
     def first(frames, lead):
         f = pd.concat(frames, ignore_index=True)
