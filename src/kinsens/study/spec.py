@@ -59,7 +59,7 @@ _SCHEMA = {
                  "morris_levels", "trajectories", "convergence"},
     "design": {"vital", "vital_k", "vital_share", "reduce_factor", "spec_mm", "spec_arcsec", "mc_samples",
                "direction_spec_mm"},
-    "calibration": {"measure", "poses", "noise_mm", "noise_arcsec", "sweep_poses", "sweep_noise"},
+    "calibration": {"measure", "poses", "noise_mm", "noise_arcsec", "sweep_poses", "sweep_noise", "samples"},
     "allocation": {"cost", "a", "b", "target", "yield", "min_factor", "max_factor", "mc_samples", "max_iterations",
                    "whatif_factor", "whatif_k", "model", "sources"},
     "robustness": {"geometries", "spread", "ranges", "fig14_tolerance", "fig14_geometries", "samples"},
@@ -495,7 +495,7 @@ def spec_from_table(raw: dict, path, text: str, *, mechanism=None) -> StudySpec:
         raise de.err("spec_arcsec", f"applies to mechanisms with orientation outputs; '{kind}' has position only.")
     mc_samples = de.get("mc_samples", 4096, kind="int", check=_bound("design", "mc_samples"))
     direction_spec = _direction_spec(de, mech, spec_mm)
-    calibration = _calibration(S("calibration"), mech) if "calibration" in raw else None
+    calibration = _calibration(S("calibration"), mech, methods) if "calibration" in raw else None
     allocation = None
     if "allocation" in raw:
         allocation = _allocation(S("allocation"), mech, models, tolerances, spec_mm, spec_arcsec, direction_spec)
@@ -640,7 +640,7 @@ def _task_points(pt: _Section, mech, kind: str, workspace: dict) -> dict:
     return {"samples": 13}
 
 
-def _calibration(ca: _Section, mech) -> dict:
+def _calibration(ca: _Section, mech, methods=()) -> dict:
     """The [calibration] table (docs/calibration.md)."""
     measures = ["pose", "position"] if len(mech.output_groups) > 1 else ["position"]
     out = {"measure": ca.get("measure", measures[0], kind="str", allowed=measures)}
@@ -664,6 +664,12 @@ def _calibration(ca: _Section, mech) -> dict:
         out["sweep_noise"] = [float(a) for a in sn] if sn is not None else [0.5, 1.0, 2.0]
     elif sn is not None:
         raise ca.err("sweep_noise", "applies together with sweep_poses.")
+    # Saltelli base N of the Sobol indices of the residual (with the sobol method; default [analysis] samples)
+    if ca.has("samples"):
+        out["samples"] = ca.get("samples", kind="int", check=_pow2)
+    if "samples" in out and "sobol" not in methods:
+        raise ca.err("samples", "applies when [analysis] methods include \"sobol\" (the Sobol indices of the "
+                     "residual error after calibration).")
     return out
 
 
