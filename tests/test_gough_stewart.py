@@ -220,8 +220,8 @@ def test_unassemblable_samples_are_flagged_and_counted(hexa):
 def test_block_size_does_not_change_a_bit(hexa):
     q = hexa.inverse(poses(hexa, 7))
     dp = np.random.default_rng(6).normal(0, 0.05, (300, 42))
-    a, oka = hexa.perturbed_position("closed-loop", q, dp)
-    b, okb = hexa.perturbed_position("closed-loop", q, dp, block=64)
+    a, oka = hexa.perturbed_position("closed-loop", q, dp, compiled=False)
+    b, okb = hexa.perturbed_position("closed-loop", q, dp, block=64, compiled=False)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(oka, okb)
 

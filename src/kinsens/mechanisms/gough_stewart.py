@@ -94,6 +94,7 @@ from .base import (
     position_group,
     register,
 )
+from .compiled import hexapod_closure, use_compiled
 from .closure import (
     count_status,
     ift_jacobian,
@@ -491,7 +492,7 @@ class GoughStewart(Mechanism):
         d = dp.reshape(-1, 6, 7)
         return d[:, :, 0:3], d[:, :, 3:6], d[:, :, 6]
 
-    def perturbed_position(self, model, q, dp, *, block: int = _BLOCK):
+    def perturbed_position(self, model, q, dp, *, block: int = _BLOCK, compiled=None):
         """Tool point (mm) and rotation vector of ``R_perturbed R_nominalᵀ`` (rad) of perturbed machines.
 
         Returns ``(pos, ok)``: ``pos`` (6, n_poses, n_samples), ``ok``
@@ -500,6 +501,13 @@ class GoughStewart(Mechanism):
         home leg or 0.1 rad from the nominal pose (another assembly mode), or
         when it lies past a singularity (``det Φ_x`` changes sign); the
         outcome counts of the last call are in :attr:`last_status`.
+
+        ``compiled``: solve with the numba kernel
+        (:func:`kinsens.mechanisms.compiled.hexapod_closure`: the same chord
+        and damped Newton stages and checks per entry) instead of
+        :func:`~kinsens.mechanisms.closure.solve_closure` over numpy blocks;
+        None = when :func:`kinsens.mechanisms.compiled.enabled`. ``block``
+        applies to the numpy path only.
         """
         check_model(model, "GoughStewart.perturbed_position")
         if model != "closed-loop":
@@ -516,6 +524,14 @@ class GoughStewart(Mechanism):
             np.einsum("nij,kj->nki", R, self._p), np.broadcast_to(self._b, (P, 6, 3)), Ln,
             None).residual(np.concatenate([o, np.broadcast_to(np.eye(3).ravel(), (P, 9))], 1), None, True)
         jump_p = 0.1 * float(self._leg_lengths(self._home_platform()[None]).min())
+        if use_compiled(compiled):
+            det0 = np.linalg.det(J0)
+            with np.errstate(all="ignore"):  # as solve_closure: the chord matrix of each pose
+                J0inv = np.linalg.inv(np.where((det0 != 0)[:, None, None], J0, np.eye(6)))
+            out, st = hexapod_closure(R, Pp, Ab, Ln, dl, o, J0inv, det0, self._tool, max_position=jump_p,
+                                      max_rotation=0.1)
+            self.last_status = count_status(st.ravel())
+            return out, st == 0
         out = np.empty((6, P, n))
         ok = np.empty((P, n), dtype=bool)
         status = np.zeros(5, dtype=np.int64)

@@ -45,6 +45,7 @@ import numpy as np
 from kinsens._validation import check_positive
 
 from .base import ErrorSource, Mechanism, SingularPoseError, UnreachableError, check_model, register
+from .compiled import par2_closed_loop, use_compiled
 
 __all__ = ["PAR2"]
 
@@ -291,7 +292,7 @@ class PAR2(Mechanism):
         z += c0[:, 1, None]
         return np.stack([x, z]), np.ones(x.shape, dtype=bool)
 
-    def _closed_loop_position(self, q, dp, block: int = _BLOCK):
+    def _closed_loop_position(self, q, dp, block: int = _BLOCK, compiled=None):
         """Exact forward kinematics of the perturbed closed loop (circle intersection).
 
         Motors at commanded angle + encoder offset; C lies on the circle of
@@ -303,6 +304,11 @@ class PAR2(Mechanism):
         the same order per element, so the result does not depend on
         ``block``, but the ~20 temporaries stay in cache (about 2× faster than
         whole-array numpy at a study's shapes).
+
+        ``compiled``: use the numba kernel
+        (:func:`kinsens.mechanisms.compiled.par2_closed_loop`, the same
+        operations per element; only its sin/cos may differ in the last bit);
+        None = when :func:`kinsens.mechanisms.compiled.enabled`.
         """
         c, s = np.cos, np.sin
         (La1n, Lb1n, D1n, d1n), (La2n, Lb2n, D2n, d2n) = self._chain
@@ -314,6 +320,9 @@ class PAR2(Mechanism):
         Lbd = Lb1sq - Lb2 * Lb2
         e11, e12 = dp[:, 4], dp[:, 10]
         side = self._nominal_side(q)
+        if use_compiled(compiled):
+            return par2_closed_loop(q[:, 0], q[:, 2], e11, e12, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq,
+                                    side)
         P, n = q.shape[0], dp.shape[0]
         out = np.empty((2, P, n))
         ok = np.empty((P, n), dtype=bool)
