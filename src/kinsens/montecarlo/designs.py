@@ -9,7 +9,7 @@ import numpy as np
 from kinsens._validation import check_int, check_power_of_two
 from kinsens.seeds import seed_int
 
-__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'sample_methods']
+__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'saltelli_sample', 'sample_methods']
 
 #: methods evaluated at every workspace pose
 WORKSPACE_METHODS = ("sobol", "morris")
@@ -68,6 +68,36 @@ class MCConfig:
         check_int(self.trajectories, "trajectories", "MCConfig", minimum=2)
 
 
+def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int) -> np.ndarray:
+    """``SALib.sample.sobol.sample(problem, N, scramble=True, seed=seed)`` without its per-element Python loop.
+
+    The same scrambled Sobol' base sequence (``scipy.stats.qmc.Sobol``, 2D
+    columns: A then B) and the same rows per base point — A, the D mixes
+    "B's column k in A", (second order: the D mixes "A's column k in B"), B —
+    by array copies, then SALib's own ``scale_samples``: bit-identical to
+    SALib (tests/test_designs.py), ~100x faster (SALib's loop took 15 s at
+    N = 4096, D = 42 under load).
+    """
+    from scipy.stats import qmc
+    from SALib.util import scale_samples
+
+    D = problem["num_vars"]
+    if problem.get("groups"):
+        raise ValueError("saltelli_sample does not take groups (kinsens has none).")
+    base = qmc.Sobol(d=2 * D, scramble=True, seed=seed).random(N)
+    A, B = base[:, :D], base[:, D:]
+    blocks = [A[:, None, :], np.repeat(A[:, None, :], D, axis=1)]
+    k = np.arange(D)
+    blocks[1][:, k, k] = B
+    if calc_second_order:
+        BA = np.repeat(B[:, None, :], D, axis=1)
+        BA[:, k, k] = A
+        blocks.append(BA)
+    blocks.append(B[:, None, :])
+    X = np.concatenate(blocks, axis=1).reshape(-1, D)
+    return scale_samples(X, problem)
+
+
 def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> dict:
     """Draw every method's design once, in the parent.
 
@@ -78,15 +108,13 @@ def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> dict:
     """
     from SALib.sample import fast_sampler, latin
     from SALib.sample import morris as morris_sampler
-    from SALib.sample import sobol as sobol_sampler
 
     problem = tolerances.salib_problem()
     out = {}
     for m in methods:
         s = seed_int(seeds[m])
         if m == "sobol":
-            X = sobol_sampler.sample(problem, config.samples, calc_second_order=config.second_order,
-                                     scramble=True, seed=s)
+            X = saltelli_sample(problem, config.samples, calc_second_order=config.second_order, seed=s)
         elif m == "morris":
             t = tolerances.t[tolerances.active]
             box = {"num_vars": problem["num_vars"], "names": problem["names"], "bounds": [[-a, a] for a in t]}
