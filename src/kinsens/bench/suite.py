@@ -97,7 +97,7 @@ __all__ = [
 ]
 
 #: packages whose versions are recorded
-PACKAGES = ("kinsens", "numpy", "scipy", "pandas", "SALib", "joblib", "matplotlib", "dask", "distributed")
+PACKAGES = ("kinsens", "numpy", "scipy", "pandas", "SALib", "joblib", "matplotlib", "dask", "distributed", "numba")
 #: thread-control environment variables recorded (never set) by the suite
 THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "GOTO_NUM_THREADS")
@@ -110,6 +110,7 @@ TARGETS = (
     ("fk", "vs_fsolve", "FK throughput / fsolve loop", ">=", 300.0, "x"),
     ("fk", "vs_python", "FK throughput / pure-Python loop", ">=", 10.0, "x"),
     ("fk", "vs_trig_floor", "FK throughput / trigonometric floor", ">=", 0.5, "fraction"),
+    ("fk", "evals_per_s", "exact FK evaluations/s (PAR2 closed loop, one process)", ">=", 3e7, "/s"),
     ("sobol", "vs_salib", "SALib time per output / kinsens time per output", ">=", 20.0, "x"),
     ("study", "vs_salib", "SALib pipeline time / flagship study time", ">=", 20.0, "x"),
     ("study", "flagship_s", "flagship study wall time", "<", 120.0, "s"),
@@ -915,7 +916,64 @@ def _probe_blas(budget_s: float) -> dict:
 # --------------------------------------------------------------------------- #
 # case 1: exact FK throughput
 # --------------------------------------------------------------------------- #
+def _trig_loop(p11, p12, out):
+    """cos and sin of both motor angles per element, compiled: the sin/cos throughput of a compiled loop."""
+    P, n = p11.shape
+    for p in range(P):
+        for j in range(n):
+            out[p, j] = math.cos(p11[p, j]) + math.sin(p11[p, j]) + math.cos(p12[p, j]) + math.sin(p12[p, j])
+
+
+_JIT: dict = {}
+
+
+def _compiled_trig():
+    if "trig" not in _JIT:
+        from kinsens.mechanisms.compiled import jit
+
+        _JIT["trig"] = jit(_trig_loop)
+    return _JIT["trig"]
+
+
+_JIT_CHILD = """
+import json, time
+t0 = time.perf_counter()
+import numpy as np
+from kinsens.mechanisms.gough_stewart import GoughStewart
+from kinsens.mechanisms.par2 import PAR2
+t1 = time.perf_counter()
+import numba
+t2 = time.perf_counter()
+m = PAR2()
+m._closed_loop_position(m.example_poses(), np.zeros((4, 12)), compiled=True)
+t3 = time.perf_counter()
+h = GoughStewart()
+h.perturbed_position("closed-loop", h.example_poses(), np.zeros((4, 42)), compiled=True)
+t4 = time.perf_counter()
+print("KINSENS-JIT " + json.dumps({"import_kinsens_s": t1 - t0, "import_numba_s": t2 - t1, "par2_first_call_s": t3 - t2,
+                                   "hexapod_first_call_s": t4 - t3}))
+"""
+
+
+def _jit_times(cold: bool) -> dict:
+    """First-call times of the compiled kernels in a fresh process: compile (empty cache) or cached load."""
+    env = _child_env()
+    with tempfile.TemporaryDirectory() as tmp:
+        if cold:
+            env["NUMBA_CACHE_DIR"] = tmp  # an empty cache: numba compiles (and fills it)
+        out = {}
+        for what in (("compile", "cached_load") if cold else ("cached_load",)):
+            t0 = time.perf_counter()
+            r = subprocess.run([sys.executable, "-c", _JIT_CHILD], env=env, capture_output=True, text=True,
+                               check=True)
+            line = [x for x in r.stdout.splitlines() if x.startswith("KINSENS-JIT ")][-1]
+            out[what] = dict(json.loads(line[len("KINSENS-JIT "):]), process_s=time.perf_counter() - t0)
+    return out
+
+
 def _case_fk(s: BenchSettings, spec, ctx) -> dict:
+    from kinsens.mechanisms import compiled
+
     mech = ctx.mechanism
     q = ctx.workspace.q
     X = _saltelli_samples(ctx, spec, s.fk_samples)
@@ -927,6 +985,18 @@ def _case_fk(s: BenchSettings, spec, ctx) -> dict:
     p11 = q[:, 0, None] + X[None, :, 4]
     p12 = q[:, 2, None] + X[None, :, 10]
     trig = lambda: (np.cos(p11), np.sin(p11), np.cos(p12), np.sin(p12))  # noqa: E731
+    # both kernels of the closed loop, whichever is the default
+    have_numba = compiled.available()
+    np_fk = lambda: mech._closed_loop_position(q, X, compiled=False)  # noqa: E731
+    nb_fk = (lambda: mech._closed_loop_position(q, X, compiled=True)) if have_numba else None  # noqa: E731
+    if have_numba:
+        trig_out = np.empty(p11.shape)
+        nb_trig = lambda: _compiled_trig()(p11, p12, trig_out)  # noqa: E731
+        nb_trig()
+        nb_pos, nb_ok = nb_fk()
+        np_pos, np_ok = np_fk()
+        kern_diff = float(np.abs(nb_pos - np_pos)[:, nb_ok].max()) if nb_ok.any() else float("nan")
+        kern_flags = int((nb_ok != np_ok).sum())
 
     nominal = [tuple(map(float, row)) for row in mech._chain]
     side = mech._nominal_side(q)
@@ -940,10 +1010,14 @@ def _case_fk(s: BenchSettings, spec, ctx) -> dict:
     py_diff = float(np.nanmax(np.abs(py_pos - pos[:, :, : len(Xp)])))
 
     # interleaved repeats, so that every timing sees the same background load
-    t_fk, t_trig, t_py, t_fs = [], [], [], []
+    t_fk, t_trig, t_py, t_fs, t_np, t_nb, t_nbt = [], [], [], [], [], [], []
     for r in range(s.repeats):
         t_fk += _repeat(fk, 1)
         t_trig += _repeat(trig, 1)
+        t_np += _repeat(np_fk, 1)
+        if have_numba:
+            t_nb += _repeat(nb_fk, 1)
+            t_nbt += _repeat(nb_trig, 1)
         if r < 3:
             t_py += _repeat(py, 1)
             t_fs += _repeat(fs, 1)
@@ -955,24 +1029,36 @@ def _case_fk(s: BenchSettings, spec, ctx) -> dict:
     n_py, n_fs = P * len(Xp), P * len(Xf)
     fig = {
         "kinsens_fk": _rate(n_eval, t_fk),
+        "numpy_fk": _rate(n_eval, t_np),
         "trig_floor": _rate(n_eval, t_trig),
         "pure_python": _rate(n_py, t_py),
         "fsolve": _rate(n_fs, t_fs),
         "kinsens_fk_time": stats(t_fk, "s"),
         "trig_floor_time": stats(t_trig, "s"),
     }
-    med = {k: fig[k]["median"] for k in ("kinsens_fk", "trig_floor", "pure_python", "fsolve")}
+    if have_numba:
+        fig["numba_fk"] = _rate(n_eval, t_nb)
+        fig["numba_trig"] = _rate(n_eval, t_nbt)
+    med = {k: fig[k]["median"] for k in fig if not k.endswith("_time")}
+    fastest_trig = max(med["trig_floor"], med.get("numba_trig", 0.0))
     res = {
         "setup": {"poses": P, "machines_per_pose": n, "evaluations": n_eval, "saltelli_N": s.fk_samples,
-                  "python_evaluations": n_py, "fsolve_evaluations": n_fs, "failed_assemblies": int((~ok).sum())},
+                  "python_evaluations": n_py, "fsolve_evaluations": n_fs, "failed_assemblies": int((~ok).sum()),
+                  "default_kernel": "numba" if compiled.enabled() else "numpy"},
         "figures": fig,
         "ratios": {"vs_fsolve": med["kinsens_fk"] / med["fsolve"],
                    "vs_python": med["kinsens_fk"] / med["pure_python"],
-                   "vs_trig_floor": med["kinsens_fk"] / med["trig_floor"]},
+                   "vs_trig_floor": med["kinsens_fk"] / med["trig_floor"],
+                   "vs_fastest_trig": med["kinsens_fk"] / fastest_trig},
+        "values": {"evals_per_s": med["kinsens_fk"], "fastest_trig_per_s": fastest_trig},
         "checks": {"python_max_abs_diff_mm": py_diff, "fsolve_converged": int(conv.sum()),
                    "fsolve_not_converged": int((~conv).sum()), "fsolve_max_abs_diff_converged_mm": fs_diff,
                    "fsolve_max_abs_diff_all_mm": fs_diff_all},
     }
+    if have_numba:
+        res["ratios"]["numba_vs_numpy"] = med["numba_fk"] / med["numpy_fk"]
+        res["checks"].update({"numba_numpy_max_abs_diff_mm": kern_diff, "numba_numpy_flag_differences": kern_flags})
+        res["jit"] = _jit_times(cold=not s.quick)
     if res["ratios"]["vs_trig_floor"] < 0.5:
         res["profile"] = _profile(fk)
         res["array_mb"] = n_eval * 8 / 1e6
@@ -1311,12 +1397,30 @@ def _case_hexapod_fk(s: BenchSettings, hex_ctx) -> dict:
     fk = lambda: mech.perturbed_position("closed-loop", q, dp)  # noqa: E731
     pos, ok = fk()
     status = dict(mech.last_status)
+    from kinsens.mechanisms import compiled
+
+    have_numba = compiled.available()
+    np_fk = lambda: mech.perturbed_position("closed-loop", q, dp, compiled=False)  # noqa: E731
+    nb_fk = lambda: mech.perturbed_position("closed-loop", q, dp, compiled=True)  # noqa: E731
+    kern = {}
+    if have_numba:
+        a, oka = nb_fk()
+        sa = dict(mech.last_status)
+        b, okb = np_fk()
+        both = oka & okb
+        kern = {"numba_numpy_status_equal": sa == dict(mech.last_status),
+                "numba_numpy_flag_differences": int((oka != okb).sum()),
+                "numba_numpy_max_abs_diff_position_mm": float(np.abs(a - b)[:3][:, both].max()) if both.any() else float("nan"),
+                "numba_numpy_max_abs_diff_rotation_rad": float(np.abs(a - b)[3:][:, both].max()) if both.any() else float("nan")}
     dpf = dp[: s.hexapod_fsolve_rows]
     fs = lambda: _hexapod_fsolve_loop(mech, q, dpf)  # noqa: E731
     fs_pos, ier = fs()
-    t_fk, t_fs = [], []
+    t_fk, t_fs, t_np, t_nb = [], [], [], []
     for r in range(s.repeats if s.quick else 3):  # interleaved
         t_fk += _repeat(fk, 1)
+        t_np += _repeat(np_fk, 1)
+        if have_numba:
+            t_nb += _repeat(nb_fk, 1)
         if r < 2:
             t_fs += _repeat(fs, 1)
     ref = pos[:, :, : len(dpf)]
@@ -1325,14 +1429,21 @@ def _case_hexapod_fk(s: BenchSettings, hex_ctx) -> dict:
     n_fs = P * len(dpf)
     fig = {"kinsens_fk": _rate(n_eval, t_fk), "fsolve": _rate(n_fs, t_fs),
            "kinsens_fk_time": stats(t_fk, "s"), "fsolve_time_subset": stats(t_fs, "s"),
-           "fsolve_extrapolated_time": stats([t * n_eval / n_fs for t in t_fs], "s")}
+           "fsolve_extrapolated_time": stats([t * n_eval / n_fs for t in t_fs], "s"),
+           "numpy_fk": _rate(n_eval, t_np)}
+    ratios = {"vs_fsolve": fig["kinsens_fk"]["median"] / fig["fsolve"]["median"],
+              "vs_fsolve_best_of_repeats": fig["kinsens_fk"]["max"] / fig["fsolve"]["max"],
+              "numpy_vs_fsolve": fig["numpy_fk"]["median"] / fig["fsolve"]["median"]}
+    if have_numba:
+        fig["numba_fk"] = _rate(n_eval, t_nb)
+        ratios["numba_vs_numpy"] = fig["numba_fk"]["median"] / fig["numpy_fk"]["median"]
     return {
         "setup": {"study": str(path), "poses": P, "machines_per_pose": n, "evaluations": n_eval,
-                  "sources": int(mech.n_sources), "fsolve_evaluations": n_fs},
+                  "sources": int(mech.n_sources), "fsolve_evaluations": n_fs,
+                  "default_kernel": "numba" if compiled.enabled() else "numpy"},
         "figures": fig,
-        "ratios": {"vs_fsolve": fig["kinsens_fk"]["median"] / fig["fsolve"]["median"],
-                   "vs_fsolve_best_of_repeats": fig["kinsens_fk"]["max"] / fig["fsolve"]["max"]},
-        "checks": {"failed_assemblies": int((~ok).sum()), "status": status,
+        "ratios": ratios,
+        "checks": {"failed_assemblies": int((~ok).sum()), "status": status, **kern,
                    "fsolve_converged": int((ier == 1).sum()), "fsolve_not_converged": int((ier != 1).sum()),
                    "fsolve_max_abs_diff_position_mm": float(d[:3][:, conv].max()) if conv.any() else float("nan"),
                    "fsolve_max_abs_diff_rotation_rad": float(d[3:][:, conv].max()) if conv.any() else float("nan")},
@@ -1540,6 +1651,24 @@ def _notes_fk(c, t, notes):
             f"numpy passes (each a separate loop over a cache-sized block, with its own call overhead) between "
             f"the trigonometric calls. The profile shows the time inside `_closed_loop_position` (numpy ufuncs "
             f"are not profiled separately). Fusing those passes would need a compiled kernel (e.g. numba).")
+    f, r = fk["figures"], fk["ratios"]
+    if "numba_fk" in f:
+        notes["fk"].append(
+            f"Default kernel: {fk['setup']['default_kernel']} (`KINSENS_NO_NUMBA=1` selects numpy). The numba "
+            f"kernel ({_g(f['numba_fk']['median'])} evaluations/s) against the numpy one "
+            f"({_g(f['numpy_fk']['median'])}/s): {_g(r['numba_vs_numpy'])}× in this run; they differ by at most "
+            f"{_g(ck['numba_numpy_max_abs_diff_mm'])} mm ({ck['numba_numpy_flag_differences']} assembly flags "
+            f"differ). Sin/cos floors on the same angles: numpy's {_g(f['trig_floor']['median'])}/s, a compiled "
+            f"loop's {_g(f['numba_trig']['median'])}/s; the numba kernel beats both because it takes "
+            f"cos/sin(q + e) by angle addition from P + n trigonometric calls instead of P × n "
+            f"(kinsens.mechanisms.compiled).")
+        jt = fk.get("jit", {})
+        parts = [f"{k.replace('_', ' ')}: numba import {_g(v['import_numba_s'])} s, first PAR2 call "
+                 f"{_g(v['par2_first_call_s'])} s, first hexapod call {_g(v['hexapod_first_call_s'])} s"
+                 for k, v in jt.items()]
+        if parts:
+            notes["fk"].append("Fresh processes (" + "; ".join(parts) + "). Every loky worker pays the import "
+                               "and the cached load once.")
 
 
 def _notes_sobol(c, t, notes, stall, blas_txt):
@@ -1689,6 +1818,15 @@ def _notes_new(report, c, t, notes):
             f"in {ck['fsolve_converged']} of {ck['fsolve_converged'] + ck['fsolve_not_converged']} evaluations; "
             f"where converged it agrees with kinsens to {_g(ck['fsolve_max_abs_diff_position_mm'])} mm and "
             f"{_g(ck['fsolve_max_abs_diff_rotation_rad'])} rad. kinsens outcomes: {ck['status']}.")
+        hf, hr = hx["figures"], hx["ratios"]
+        if "numba_fk" in hf:
+            notes["hexapod_fk"].append(
+                f"Default kernel: {se['default_kernel']}. numba {_g(hf['numba_fk']['median'])} evaluations/s, "
+                f"numpy (`solve_closure` over blocks) {_g(hf['numpy_fk']['median'])}/s: "
+                f"{_g(hr['numba_vs_numpy'])}×; numpy alone is {_g(hr['numpy_vs_fsolve'])}× fsolve. The two "
+                f"paths differ by at most {_g(ck['numba_numpy_max_abs_diff_position_mm'])} mm and "
+                f"{_g(ck['numba_numpy_max_abs_diff_rotation_rad'])} rad; outcome counts equal: "
+                f"{ck['numba_numpy_status_equal']}.")
         if not t["vs_fsolve@hexapod_fk"]["met"]:
             kf = hx["figures"]["kinsens_fk"]
             notes["hexapod_fk"].append(
