@@ -152,7 +152,7 @@ def par2_closed_loop(q1, q2, e1, e2, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd,
 # --------------------------------------------------------------------------- #
 # hexapod: chord Newton, damped Newton and the checks of solve_closure, per entry
 # --------------------------------------------------------------------------- #
-def _hx_residual(x, Q, A, L, phi, RQ, r, jac, Jm):
+def _hx_residual(x, Q, A, L, phi, RQ, jac, Jm):
     """Leg residuals ``|p + Rd Q_k − A_k| − L_k`` (and their twist Jacobian rows when ``jac``)."""
     for k in range(6):
         for i in range(3):
@@ -239,13 +239,14 @@ def _lu_solve(M, b, out, W):
 
 
 def _rnorm(phi):
+    """max |phi| (NaN if any is NaN, as numpy's max)."""
     m = 0.0
     for k in range(6):
         a = abs(phi[k])
-        if a > m or a != a:
-            m = a if a == a else math.nan
-            if a != a:
-                return math.nan
+        if a != a:
+            return math.nan
+        if a > m:
+            m = a
     return m
 
 
@@ -269,7 +270,6 @@ def _hexapod_kernel(R, Pp, Ab, Ln, dl, o, J0inv, det0, tool, ftol, chord_iter, n
     pt = np.empty(6)
     step = np.empty(6)
     RQ = np.empty((6, 3))
-    rr = np.empty((6, 3))
     Jm = np.empty((6, 6))
     Jt = np.empty((6, 6))
     W = np.empty((6, 6))
@@ -292,7 +292,7 @@ def _hexapod_kernel(R, Pp, Ab, Ln, dl, o, J0inv, det0, tool, ftol, chord_iter, n
             worst = 0.0
             chord_left = False
             for _ in range(chord_iter):
-                _hx_residual(x, Q, A, L, phi, RQ, rr, False, Jm)
+                _hx_residual(x, Q, A, L, phi, RQ, False, Jm)
                 r = _rnorm(phi)
                 conv = r <= ftol
                 ratio = r / prev if prev < math.inf else 0.0
@@ -319,7 +319,7 @@ def _hexapod_kernel(R, Pp, Ab, Ln, dl, o, J0inv, det0, tool, ftol, chord_iter, n
             certified = done and worst < certify
             # ---- stage 2: damped full Newton for the rest
             if not done:
-                _hx_residual(x, Q, A, L, phi, RQ, rr, True, Jm)
+                _hx_residual(x, Q, A, L, phi, RQ, True, Jm)
                 r = _norm2(phi)
                 exhausted = True
                 for _ in range(newton_iter):
@@ -337,7 +337,7 @@ def _hexapod_kernel(R, Pp, Ab, Ln, dl, o, J0inv, det0, tool, ftol, chord_iter, n
                     accepted = False
                     for _ls in range(12):
                         _hx_retract(x, step, lam, xt, E)
-                        _hx_residual(xt, Q, A, L, pt, RQ, rr, True, Jt)
+                        _hx_residual(xt, Q, A, L, pt, RQ, True, Jt)
                         rt = _norm2(pt)
                         if rt < r or _rnorm(pt) <= ftol:
                             accepted = True
@@ -372,7 +372,7 @@ def _hexapod_kernel(R, Pp, Ab, Ln, dl, o, J0inv, det0, tool, ftol, chord_iter, n
                 if not (d_pos <= max_position and d_rot <= max_rotation):
                     st = 2
             if st == 0 and check_singular and not certified:
-                _hx_residual(x, Q, A, L, pt, RQ, rr, True, Jt)
+                _hx_residual(x, Q, A, L, pt, RQ, True, Jt)
                 for k in range(6):
                     step[k] = 0.0
                 det = _lu_solve(Jt, step, xt, W)
