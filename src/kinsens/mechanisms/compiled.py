@@ -42,7 +42,7 @@ from functools import cache
 
 import numpy as np
 
-__all__ = ["available", "enabled", "jit", "par2_closed_loop", "hexapod_closure"]
+__all__ = ["available", "enabled", "hexapod_closure", "jit", "par2_closed_loop", "use_compiled"]
 
 
 @cache
