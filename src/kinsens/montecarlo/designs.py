@@ -9,7 +9,7 @@ import numpy as np
 from kinsens._validation import check_int, check_power_of_two
 from kinsens.seeds import seed_int
 
-__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'grouped_saltelli', 'sample_methods']
+__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'grouped_saltelli', 'saltelli_sample', 'sample_methods']
 
 #: methods evaluated at every workspace pose
 WORKSPACE_METHODS = ("sobol", "morris")
@@ -73,6 +73,37 @@ class MCConfig:
         check_int(self.trajectories, "trajectories", "MCConfig", minimum=2)
 
 
+def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int) -> np.ndarray:
+    """``SALib.sample.sobol.sample(problem, N, scramble=True, seed=seed)`` without its per-element Python loop.
+
+    The same scrambled Sobol' base sequence (``scipy.stats.qmc.Sobol``, 2D
+    columns: A then B) and the same rows per base point — A, the D mixes
+    "B's column k in A", (second order: the D mixes "A's column k in B"), B —
+    by array copies, then SALib's own ``scale_samples``: bit-identical to
+    SALib (tests/test_designs.py), ~100x faster (SALib's loop took 15 s at
+    N = 4096, D = 42 under load).
+
+    With ``groups`` in ``problem`` (first order only) the D mixes become one
+    per group, "B's inputs of group k in A" (:func:`grouped_saltelli`).
+    """
+    from scipy.stats import qmc
+    from SALib.util import scale_samples
+
+    D = int(problem["num_vars"])
+    groups = problem.get("groups")
+    if groups and calc_second_order:
+        raise ValueError("saltelli_sample: a grouped design is first order only.")
+    member = (np.array([[g == k for g in groups] for k in dict.fromkeys(groups)]) if groups
+              else np.eye(D, dtype=bool))  # (mixes, D): which inputs each mix takes from the other matrix
+    base = qmc.Sobol(d=2 * D, scramble=True, seed=seed).random(N)
+    A, B = base[:, None, :D], base[:, None, D:]
+    blocks = [A, np.where(member[None], B, A)]
+    if calc_second_order:
+        blocks.append(np.where(member[None], A, B))
+    blocks.append(B)
+    return scale_samples(np.concatenate(blocks, axis=1).reshape(-1, D), problem)
+
+
 def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> dict:
     """Draw every method's design once, in the parent.
 
@@ -83,15 +114,13 @@ def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> dict:
     """
     from SALib.sample import fast_sampler, latin
     from SALib.sample import morris as morris_sampler
-    from SALib.sample import sobol as sobol_sampler
 
     problem = tolerances.salib_problem()
     out = {}
     for m in methods:
         s = seed_int(seeds[m])
         if m == "sobol":
-            X = sobol_sampler.sample(problem, config.samples, calc_second_order=config.second_order,
-                                     scramble=True, seed=s)
+            X = saltelli_sample(problem, config.samples, calc_second_order=config.second_order, seed=s)
         elif m == "morris":
             t = tolerances.t[tolerances.active]
             box = {"num_vars": problem["num_vars"], "names": problem["names"], "bounds": [[-a, a] for a in t]}
@@ -119,21 +148,9 @@ def grouped_saltelli(problem: dict, N: int, seed) -> np.ndarray:
     ``k = 1..G``, then ``B`` -- so :func:`kinsens.gsa.sobol.saltelli_indices` with ``D = G`` gives one index
     per group. Equal to SALib's sample (tested).
     """
-    from scipy.stats import qmc
-    from SALib.util import scale_samples
-
     D = int(problem["num_vars"])
-    groups = list(problem["groups"])
-    if len(groups) != D:
+    if len(problem["groups"]) != D:
         raise ValueError(f"The 'problem' parameter of grouped_saltelli must give one group per input ({D}). "
-                         f"Got {len(groups)} instead.")
+                         f"Got {len(problem['groups'])} instead.")
     check_power_of_two(N, "N", "grouped_saltelli", minimum=2)
-    names = list(dict.fromkeys(groups))
-    member = np.array([[g == k for g in groups] for k in names])          # (G, D)
-    base = qmc.Sobol(d=2 * D, scramble=True, seed=seed).random(N)
-    A, B = base[:, :D], base[:, D:]
-    X = np.empty((N, len(names) + 2, D))
-    X[:, 0] = A
-    X[:, 1:-1] = np.where(member[None], B[:, None, :], A[:, None, :])
-    X[:, -1] = B
-    return scale_samples(X.reshape(-1, D), problem)
+    return saltelli_sample(problem, N, calc_second_order=False, seed=seed)
