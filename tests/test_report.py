@@ -245,6 +245,52 @@ def test_report_renders_in_headless_chromium(mc, tmp_path):
     assert (rgb.std(axis=2) > 0.1).any(axis=1).sum() > 50  # coloured rows: the geometry note, headings, links
 
 
+MEASURE = """<script>
+window.addEventListener("load", () => {
+  const box = e => { const r = e.getBoundingClientRect(); return {top: r.top, bottom: r.bottom, width: r.width}; };
+  const out = {viewport: [window.innerWidth, window.innerHeight],
+               decision: box(document.getElementById("decision")),
+               first: document.querySelector("main").firstElementChild.tagName,
+               images: [...document.images].map(i => ({alt: i.alt, natural: i.naturalWidth, ...box(i)}))};
+  const pre = document.createElement("pre"); pre.id = "kinsens-measure"; pre.textContent = JSON.stringify(out);
+  document.body.appendChild(pre);
+});
+</script>"""
+
+
+def test_first_screen_holds_the_answer_and_figures_show_at_their_size(mc, tmp_path):
+    """Laid out by headless Chromium at 1280 x 800: the answer paragraph lies wholly on the first screen, and
+    every figure is displayed at its figure size (half its pixels), the scale the text-size test assumes."""
+    import json
+
+    browser = _browser()
+    if browser is None:
+        pytest.skip("no browser installed")
+    ctx, _ = mc
+    page = _html(ctx).replace("</body>", MEASURE + "</body>")  # a measuring copy; the report has no script
+    probe = tmp_path / "probe.html"
+    probe.write_text(page, encoding="utf-8")
+    cmd = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-sync",
+           "--disable-background-networking", "--disable-component-update", f"--user-data-dir={tmp_path / 'p'}",
+           "--window-size=1280,800", "--virtual-time-budget=10000", "--dump-dom", probe.resolve().as_uri()]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    m = re.search(r'<pre id="kinsens-measure">(.*?)</pre>', r.stdout, flags=re.S)
+    assert m, r.stderr[-2000:]
+    facts = json.loads(html_unescape(m.group(1)))
+    assert facts["viewport"][1] <= 800
+    d = facts["decision"]
+    assert 0 <= d["top"] < d["bottom"] <= facts["viewport"][1], d
+    assert len(facts["images"]) == len(ctx.figure_files)
+    for im in facts["images"]:
+        assert abs(im["width"] - im["natural"] / 2) <= 1.0, im  # displayed at the figure's own size
+
+
+def html_unescape(text):
+    import html
+
+    return html.unescape(text)
+
+
 def test_worst_pose_one_definition():
     from kinsens.compare.worst import worst_index
 
@@ -347,18 +393,97 @@ def test_glossary_defines_the_vocabulary(mc):
     assert ctx.out.joinpath("report.html").is_file()
 
 
-def test_no_figure_text_below_the_size_limit(mc):
-    """Measured from every figure: each visible text is >= 12 px (9 pt) at the size the report displays it."""
+COLUMN_PX = 1116  # the report's content column (CSS px): main is 1180 px wide with 32 px padding
+
+
+def _displayed_scale(fig, column_px=COLUMN_PX):
+    """Displayed size / figure size: the report shows a figure at its own size (1 in = 96 CSS px), shrunk to the
+    column when wider."""
+    width_css = fig.get_figwidth() * plotting.DISPLAY_DPI
+    return min(1.0, column_px / width_css)
+
+
+def _small_texts(fig, scale, min_pt=9.0):
+    """Visible texts whose displayed size is below ``min_pt`` (CSS pt: 1/72 CSS inch)."""
     import matplotlib.text as mtext
 
+    return [(t.get_text()[:30], t.get_fontsize()) for t in fig.findobj(mtext.Text)
+            if t.get_visible() and t.get_text().strip() and t.get_fontsize() * scale < min_pt - 1e-9]
+
+
+def _legend_hits(fig):
+    """(legend, artist) pairs where a legend box covers plotted data: a vertex of a data line (3 or more
+    vertices: reference lines such as axhline are not data), a scatter point, a bar, or an image."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import PathCollection
+    from matplotlib.patches import Rectangle
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    hits = []
+    for ax in fig.axes:
+        legends = [leg for leg in [ax.get_legend(), *fig.legends] if leg is not None and leg.get_visible()]
+        for leg in legends:
+            box = leg.get_window_extent(renderer).shrunk(0.98, 0.98)
+            for line in ax.get_lines():
+                xy = np.asarray(line.get_xydata(), dtype=float)
+                if not line.get_visible() or len(xy) < 3:
+                    continue
+                d = line.get_transform().transform(xy[np.isfinite(xy).all(axis=1)])
+                if d.size and ((d[:, 0] > box.x0) & (d[:, 0] < box.x1) & (d[:, 1] > box.y0) & (d[:, 1] < box.y1)).any():
+                    hits.append((ax.get_title()[:30], "line", line.get_label()))
+            for col in ax.collections:
+                if isinstance(col, PathCollection) and len(col.get_offsets()):
+                    d = col.get_offset_transform().transform(np.asarray(col.get_offsets(), dtype=float))
+                    if ((d[:, 0] > box.x0) & (d[:, 0] < box.x1) & (d[:, 1] > box.y0) & (d[:, 1] < box.y1)).any():
+                        hits.append((ax.get_title()[:30], "scatter", col.get_label()))
+            for patch in ax.patches:
+                if isinstance(patch, Rectangle) and patch.get_visible() and patch.get_height() != 0 \
+                        and patch.get_width() != 0 and patch.get_fill():
+                    if patch.get_window_extent(renderer).overlaps(box):
+                        hits.append((ax.get_title()[:30], "bar", patch.get_label()))
+                        break
+            for im in ax.images:
+                if im.get_window_extent(renderer).overlaps(box):
+                    hits.append((ax.get_title()[:30], "image", ""))
+    return hits
+
+
+def test_no_figure_text_below_the_size_limit_and_no_legend_on_data(mc):
+    """Measured from every figure of a study with every figure kind: each visible text is >= 9 pt at the size
+    the report displays it, and no legend covers plotted data."""
     ctx, _ = mc
-    column_px, min_px = 1116, 12.0  # the report's content column; 9 pt at 96 CSS px per inch
-    for name, build in plotting.figure_jobs(ctx).items():
-        fig = build()
-        width_px = fig.get_figwidth() * plotting.DPI
-        scale = min(1.0, column_px / width_px)
-        small = [(t.get_text()[:30], t.get_fontsize()) for t in fig.findobj(mtext.Text)
-                 if t.get_visible() and t.get_text().strip()
-                 and t.get_fontsize() * plotting.DPI / 72 * scale < min_px - 1e-9]
-        del fig
-        assert not small, (name, small[:5])
+    jobs = plotting.figure_jobs(ctx)
+    assert {"fig_sketch", "fig_morris", "fig_efast_delta", "fig_convergence"} <= set(jobs)
+    with plotting.style():
+        for name, build in jobs.items():
+            fig = build()
+            small = _small_texts(fig, _displayed_scale(fig))
+            assert not small, (name, small[:5])
+            hits = _legend_hits(fig)
+            assert not hits, (name, hits[:5])
+            del fig
+
+
+def test_legend_check_sees_a_legend_on_data():
+    """The legend check is not vacuous: a legend drawn over the middle of a line is found."""
+    fig, ax = plotting._subplots(figsize=(4, 3))
+    x = np.linspace(0, 1, 50)
+    ax.plot(x, np.full_like(x, 0.5), label="data")
+    ax.legend(loc="center")
+    assert _legend_hits(fig)
+
+
+def test_figures_are_2x_palette_pngs_shown_at_their_size(mc):
+    """Every PNG is rendered at 2 x 96 dpi as a palette image, and the report shows it at half its pixels."""
+    from PIL import Image
+
+    ctx, _ = mc
+    page = _html(ctx)
+    for name in ctx.figure_files.values():
+        with Image.open(ctx.out / name) as im:
+            assert im.mode == "P", name
+            w, h = im.size
+        tag = next(t for t in IMG.findall(page) if f'alt="{name[:-4]}"' in t)
+        assert f'width="{round(w / 2)}" height="{round(h / 2)}"' in tag, (name, tag[:120])

@@ -99,6 +99,8 @@ class StudyResult:
     mc_design_samples: int | None = None
     t0: float = 0.0
     wall_time_s: float = 0.0
+    #: wall time of the whole run, figures and report included (s; None until written): manifest total_time_s
+    total_time_s: float | None = None
     timings: dict = field(default_factory=dict)
     out: Path | None = None
     summary_text: str = ""
@@ -116,7 +118,7 @@ class StudyResult:
         kinsens did not write; see :mod:`kinsens.output`.
         """
         with OutputFolder(out, log=None if quiet else print) as dest:
-            self.out = write_outputs(self, dest, figures=figures)
+            self.out = write_outputs(self, dest, figures=figures, log=_progress_log(not quiet))
         return self.out
 
 
@@ -486,7 +488,7 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
         ctx = _compute(spec, cfg, t0, quick=quick, scheduler=scheduler, checkpoint=ckpt)
         if ckpt.reused:
             log(f"resumed: {ckpt.reused} of {ckpt.total} Monte-Carlo pose ranges reused from {ckpt.folder}")
-        ctx.out = write_outputs(ctx, dest, figures=figures)
+        ctx.out = write_outputs(ctx, dest, figures=figures, log=None if quiet else log)
         ckpt.remove()  # a completed run leaves no checkpoint
     return ctx
 
@@ -497,43 +499,53 @@ def checkpoint_folder(out: Path) -> Path:
     return out.with_name(f".{out.name}.kinsens-checkpoint")
 
 
-class _Stage:
-    """Adds the wall time of a ``with`` block to ``timings[name]``."""
+def _progress_log(on: bool):
+    """The stage progress of a run: one ``kinsens: <stage> done in <t> s`` line per stage on stderr, or nothing."""
+    return (lambda msg: print(f"kinsens: {msg}", file=sys.stderr, flush=True)) if on else None
 
-    def __init__(self, timings: dict, name: str):
-        self.timings, self.name = timings, name
+
+class _Stage:
+    """Adds the wall time of a ``with`` block to ``timings[name]``; with ``log``, reports it (one line)."""
+
+    def __init__(self, timings: dict, name: str, log=None, what: str = ""):
+        self.timings, self.name, self.log, self.what = timings, name, log, what
 
     def __enter__(self):
         self.t0 = time.perf_counter()
+        return self
 
-    def __exit__(self, *exc):
-        self.timings[self.name] = self.timings.get(self.name, 0.0) + time.perf_counter() - self.t0
+    def __exit__(self, exc_type, *exc):
+        dt = time.perf_counter() - self.t0
+        self.timings[self.name] = self.timings.get(self.name, 0.0) + dt
+        if self.log is not None and exc_type is None:
+            self.log(f"{self.name} done in {dt:.2f} s" + (f" ({self.what})" if self.what else ""))
 
 
 def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoint=None) -> StudyResult:
     timings: dict = {}
-    with _Stage(timings, "prepare"):
+    log = _progress_log(cfg.progress)
+    with _Stage(timings, "prepare", log):
         ctx = prepare(spec)
     ctx.t0, ctx.mc_config, ctx.quick, ctx.timings = t0, cfg, quick, timings
     if spec.methods:
         ctx.mc_design_samples = min(spec.mc_samples, 512) if quick else spec.mc_samples
-    with _Stage(timings, "deterministic"):
+    with _Stage(timings, "deterministic", log, "the paper's indices"):
         _deterministic(ctx)
         ctx.vital_mask = _vital(ctx)
     if spec.calibration:  # before the long stages: a measurement set too small is refused within seconds
-        with _Stage(timings, "calibration"):
+        with _Stage(timings, "calibration", log):
             _calibration(ctx, spec.calibration)
-    with _Stage(timings, "design"):
+    with _Stage(timings, "design", log, "precision design"):
         _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
     if spec.methods:
-        with _Stage(timings, "monte_carlo"):
+        with _Stage(timings, "monte_carlo", log, ", ".join(spec.methods)):
             client = _dask_client(scheduler or spec.scheduler) if cfg.backend == "dask" else None
             try:
                 _monte_carlo(ctx, cfg, checkpoint)
             finally:
                 if client is not None:
                     client.close()
-    with _Stage(timings, "compare"):
+    with _Stage(timings, "compare", log, "rankings, verdict, design review"):
         _compare(ctx)
     ctx.wall_time_s = time.perf_counter() - t0
     return ctx
@@ -586,8 +598,11 @@ def _render_figures(ctx: StudyResult, folder: Path) -> None:
         ctx.figure_files[name] = f"{name}.png"
 
 
-def write_outputs(ctx: StudyResult, dest: OutputFolder, figures: bool = True) -> Path:
-    """Write CSVs, figures, report and manifest into the reserved ``dest``, atomically."""
+def write_outputs(ctx: StudyResult, dest: OutputFolder, figures: bool = True, log=None) -> Path:
+    """Write CSVs, figures, report and manifest into the reserved ``dest``, atomically.
+
+    ``log`` (a callable taking one line, or None) reports the figures and report stages.
+    """
 
     def fill(tmp: Path) -> None:
         for key, frame in ctx.frames.items():
@@ -595,16 +610,18 @@ def write_outputs(ctx: StudyResult, dest: OutputFolder, figures: bool = True) ->
             frame.to_csv(tmp / csv_name(key), index=False, float_format=CSV_FLOAT_FORMAT,
                          compression={"method": "gzip", "mtime": 0} if key in COMPRESSED else None)
         if figures:
-            with _Stage(ctx.timings, "figures"):
+            with _Stage(ctx.timings, "figures", log) as stage:
                 _render_figures(ctx, tmp)
+                stage.what = f"{len(ctx.figure_files)} figures"
         manifest = _manifest(ctx)
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))  # the report reads it
         from kinsens.report.html import write_report
 
-        with _Stage(ctx.timings, "report"):
+        ctx.total_time_s = None  # write_report measures the run's one wall time (it quotes it)
+        with _Stage(ctx.timings, "report", log, "report.html, summary.md"):
             ctx.summary_text = write_report(ctx, tmp)
         manifest["stage_times_s"] = {k: round(v, 3) for k, v in ctx.timings.items()}
-        manifest["total_time_s"] = round(time.perf_counter() - ctx.t0, 3)  # figures and report included
+        manifest["total_time_s"] = ctx.total_time_s  # figures and report included; the number both quote
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
 
     return dest.write(fill)

@@ -25,12 +25,19 @@ def unit_of(direction: str, group: str) -> str:
     """Unit of G (output unit per source unit) for an output direction and a source group."""
     out = "rad" if direction in ORIENTATION_DIRECTIONS else "mm"
     return f"{out}/{'mm' if group == 'linear' else 'rad'}"
-#: smallest font (pt) of any text: 9 pt at 100 dpi is 12.5 px, readable at 100 % zoom
+#: smallest font (pt) of any text at the displayed size
 FONT = 9
-#: widest figure (in): at 100 dpi it fits the report's 1116 px column unscaled, so FONT is the displayed size
+#: CSS pixels per figure inch in the report: every figure is displayed at its own size (1 in = 96 CSS px,
+#: the CSS inch), so a font of FONT pt is displayed at FONT pt
+DISPLAY_DPI = 96
+#: widest figure (in): 11 in = 1056 CSS px fits the report's 1116 px column unscaled
 MAX_WIDTH_IN = 11.0
-#: report rendering resolution (dpi)
-DPI = 100
+#: PNG resolution (dpi): twice the displayed size, sharp on high-density screens (the report shows each PNG at
+#: half its pixel size); saved as a 256-colour palette PNG (:func:`save_png`)
+DPI = 2 * DISPLAY_DPI
+#: one style for every figure, set once per rendering (:func:`style`)
+STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10, "xtick.labelsize": FONT,
+         "ytick.labelsize": FONT, "legend.fontsize": FONT, "figure.titlesize": 11, "savefig.dpi": DPI}
 
 
 def _subplots(*args, figsize=None, **kwargs):
@@ -65,7 +72,7 @@ def index_bars(indices, which: str = "G"):
             ax.set_title(f"{which}_{d}, {g} sources")
             ax.set_ylabel(f"{which} [{unit}]")
             ax.grid(axis="y", alpha=0.3)
-    axes[0, 0].legend(fontsize=FONT)
+    axes[0, -1].legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bars
     fig.suptitle(f"{'Workspace mean' if which == 'G' else 'Workspace variance'} of SI (eq. {23 if which == 'G' else 24})")
     fig.tight_layout()
     return fig
@@ -87,7 +94,7 @@ def points_profile(points, evaluation: str = "deterministic"):
         ax.set_ylabel("position error norm [mm]")
         ax.tick_params(axis="x", rotation=60)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=FONT)
+    axes[0, -1].legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the data
     fig.tight_layout()
     return fig
 
@@ -107,7 +114,7 @@ def design_bars(design):
     ax.set_xticks(xpos, [f"{m}\n{e}" for m, e in combos])
     ax.set_ylabel("mean position error [mm]")
     ax.set_title("Precision design (paper Fig. 14)")
-    ax.legend(fontsize=FONT)
+    ax.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bars
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     return fig
@@ -159,6 +166,7 @@ def figure_jobs(ctx) -> dict:
     """
     jobs = {}
     f = ctx.frames
+    jobs["fig_sketch"] = lambda: mechanism_sketch(ctx.mechanism, ctx.workspace, ctx.points)
     jobs["fig_G"] = lambda: index_bars(f["indices"], "G")
     jobs["fig_VG"] = lambda: index_bars(f["indices"], "VG")
     for ev in dict.fromkeys(f["points"]["evaluation"]):
@@ -172,6 +180,10 @@ def figure_jobs(ctx) -> dict:
         mc = [ctx.results[("mc", m, "workspace")] for m in ctx.spec.models if ("mc", m, "workspace") in ctx.results]
         if ctx.workspace.is_map and mc and "sobol_ST" in mc[0].per_pose:
             jobs["fig_dominant_source"] = lambda: dominant_map(mc, ctx.workspace)
+    if "gsa" in f and (f["gsa"]["method"] == "morris").any():
+        jobs["fig_morris"] = lambda: morris_plot(f["gsa"])
+    if "gsa" in f and f["gsa"]["method"].isin(["efast", "delta"]).any():
+        jobs["fig_efast_delta"] = lambda: efast_delta_bars(f["gsa"])
     mcd = [ctx.results[("design", m, "monte-carlo")] for m in ctx.spec.models
            if ("design", m, "monte-carlo") in ctx.results]
     if mcd:
@@ -181,17 +193,41 @@ def figure_jobs(ctx) -> dict:
     return jobs
 
 
+def style():
+    """A context in which figures are built with :data:`STYLE` (matplotlib's global rcParams are restored)."""
+    return matplotlib.rc_context(STYLE)
+
+
 def study_figures(ctx) -> dict:
     """Every figure of a study, keyed by file stem (built now)."""
-    return {name: build() for name, build in figure_jobs(ctx).items()}
+    with style():
+        return {name: build() for name, build in figure_jobs(ctx).items()}
+
+
+def save_png(fig, path, dpi: int = DPI) -> None:
+    """Draw ``fig`` once on an Agg canvas at ``dpi`` and save it as a 256-colour palette PNG.
+
+    The palette (Pillow's fast octree quantiser) keeps a 2x PNG smaller than the 1x RGBA PNG it replaces
+    (flagship: 0.97 MB for 16 figures at 192 dpi against 1.28 MB at 100 dpi); the figures are flat colours,
+    anti-aliased edges and colour maps, which 256 colours hold without visible banding.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    canvas = FigureCanvasAgg(fig)
+    fig.set_dpi(dpi)
+    canvas.draw()
+    rgb = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+    img = rgb.convert("RGB").quantize(256, method=Image.Quantize.FASTOCTREE)
+    img.save(path, format="png", dpi=(dpi, dpi))
 
 
 def render_figures(ctx, names, folder, dpi: int = DPI) -> list:
-    """Build the figures ``names`` of ``ctx`` and save them as ``folder/<name>.png``."""
+    """Build the figures ``names`` of ``ctx`` and save them as ``folder/<name>.png`` (:func:`save_png`)."""
     jobs = figure_jobs(ctx)
-    for name in names:
-        fig = jobs[name]()
-        fig.savefig(f"{folder}/{name}.png", dpi=dpi)
+    with style():
+        for name in names:
+            save_png(jobs[name](), f"{folder}/{name}.png", dpi)
     return list(names)
 
 
@@ -262,7 +298,7 @@ def error_histograms(design_results, labels=None, spec_mm=None):
     """
     from kinsens.compare.worst import worst_index
 
-    fig, axes = _subplots(len(design_results), 2, figsize=(10, 3.2 * len(design_results)), squeeze=False)
+    fig, axes = _subplots(len(design_results), 2, figsize=(MAX_WIDTH_IN, 3.2 * len(design_results)), squeeze=False)
     for row, res in zip(axes, design_results):
         smp = res.baseline_samples
         p95 = (res.p95["baseline"] if res.p95 is not None
@@ -284,7 +320,7 @@ def error_histograms(design_results, labels=None, spec_mm=None):
             ax.set_xlabel("error norm [mm]", fontsize=10)
             ax.set_ylabel("machines", fontsize=10)
             ax.tick_params(labelsize=9)
-            ax.legend(fontsize=9, loc="upper right", framealpha=0.9)
+            ax.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bins
     fig.tight_layout()
     return fig
 
@@ -519,10 +555,15 @@ def p95_map(review, workspace, ax=None):
     return fig
 
 
-def convergence_plot(convergence, output=None, index="ST", k=None, ax=None):
+def convergence_plot(convergence, output=None, index="ST", k=None, ax=None, gsa=None):
     """Aggregated Sobol index versus the base sample size N (log2 axis), one
     panel per model, one line per source; the dashed line marks the N from
     which the top-``k`` set no longer changes (:func:`convergence_stability`).
+
+    With ``gsa`` (the gsa.csv frame) the top-``k`` sources carry a band of the
+    95 % bootstrap half-width: the half-width of the full design (gsa.csv,
+    ``conf``) scaled by √(N_max / N), the 1/√N law of a Monte-Carlo estimate
+    (convergence.csv itself has no intervals).
 
     ``output`` defaults to the joint components output (e.g. ``"xz"``) when
     convergence.csv has it, else the error norm.
@@ -533,26 +574,38 @@ def convergence_plot(convergence, output=None, index="ST", k=None, ax=None):
     stab = convergence_stability(convergence, output, index, k).set_index("model")
     fig, axes = _panels(len(models), ax, (min(5.5 * len(models), MAX_WIDTH_IN), 5.2))
     cmap = matplotlib.colormaps.get_cmap("tab20")
+    conf = None
+    if gsa is not None:
+        g = gsa[(gsa["method"] == "sobol") & (gsa["output"] == output) & (gsa["index"] == index)
+                & (gsa["aggregation"] == "gamboa") & (gsa.get("poses", "workspace") == "workspace")]
+        conf = g.set_index(["model", "source"])["conf"]
     for a, m in zip(axes, models):
         sub = df[df["model"] == m]
         srcs = list(dict.fromkeys(sub["source"]))
-        final = sub[sub["N"] == sub["N"].max()].set_index("source")["value"]
+        n_max = sub["N"].max()
+        final = sub[sub["N"] == n_max].set_index("source")["value"]
         top = set(final.reset_index().assign(_k=lambda x: -x["value"]).sort_values(["_k", "source"])
                   ["source"].iloc[: int(stab.loc[m, "k"])])
         for j, s in enumerate(srcs):
             line = sub[sub["source"] == s].sort_values("N")
             a.plot(line["N"], line["value"], "o-" if s in top else ".-", color=cmap(j % 20), ms=4 if s in top else 3,
                    lw=1.6 if s in top else 0.8, label=s)
+            h = conf.get((m, s), np.nan) if conf is not None and s in top else np.nan
+            if np.isfinite(h) and h > 0:
+                n = line["N"].to_numpy(dtype=float)
+                half = h * np.sqrt(n_max / n)
+                a.fill_between(n, line["value"] - half, line["value"] + half, color=cmap(j % 20), alpha=0.18, lw=0)
         a.set_xscale("log", base=2)
         n_stab = int(stab.loc[m, "N_topk_stable"])
         a.axvline(n_stab, color="k", ls="--", lw=0.8)
-        right = n_stab >= sub["N"].max() / 2
+        right = n_stab >= n_max / 2
         a.annotate(f"top-{int(stab.loc[m, 'k'])} fixed from N = {n_stab}", (n_stab, 1.0),
                    xycoords=("data", "axes fraction"), xytext=(-3 if right else 3, -10), textcoords="offset points",
                    fontsize=FONT, ha="right" if right else "left")
         a.set_xlabel("base sample size N (sub-samples of the same design)")
         a.set_ylabel(f"aggregated Sobol {index} ({output})")
-        a.set_title(f"{m}: Sobol {index} of '{output}' vs N", fontsize=9)
+        a.set_title(f"{m}: Sobol {index} of '{output}' vs N" + ("; bands: 95 % half-width × √(N_max/N)"
+                                                                if conf is not None else ""), fontsize=FONT)
         a.grid(alpha=0.3)
         a.legend(fontsize=FONT, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.2), columnspacing=0.8,
                  handlelength=1.2)
@@ -611,7 +664,8 @@ def report_figure_jobs(ctx) -> dict:
         jobs["fig_p95_map"] = lambda: p95_map(f["design_review"], ctx.workspace)
     if "convergence" in f and len(f["convergence"]):
         n_src = f["convergence"]["source"].nunique()
-        jobs["fig_convergence"] = lambda: convergence_plot(f["convergence"], k=min(k, n_src) if k else None)
+        jobs["fig_convergence"] = lambda: convergence_plot(f["convergence"], k=min(k, n_src) if k else None,
+                                                           gsa=f.get("gsa"))
     return jobs
 
 
@@ -782,3 +836,156 @@ def calibration_figure_jobs(ctx) -> dict:
     if "calibration_sweep" in f and len(f["calibration_sweep"]):
         jobs["fig_calibration_sweep"] = lambda: calibration_sweep_plot(f["calibration_sweep"])
     return jobs
+
+
+# --------------------------------------------------------------------------- #
+# Morris, eFAST / delta, and the mechanism sketch
+# --------------------------------------------------------------------------- #
+__all__ += ["morris_plot", "efast_delta_bars", "mechanism_sketch", "sketch_segments"]
+
+
+def morris_plot(gsa, output: str = "norm"):
+    """Morris μ*–σ plane of the error ``output`` (default the position norm), one panel per model.
+
+    μ* (mean |elementary effect|) says how much a source moves the error, σ (spread of the effects) how much
+    that effect depends on the other sources and the pose (interactions, non-linearity). Sources above the
+    line σ = μ* act mostly through interactions. ``gsa`` is the gsa.csv frame (method ``morris``).
+    """
+    df = gsa[(gsa["method"] == "morris") & (gsa["output"] == output)]
+    models = list(dict.fromkeys(df["model"]))
+    fig, axes = _subplots(1, len(models), figsize=(min(5.4 * len(models), MAX_WIDTH_IN), 4.4), squeeze=False)
+    for a, m in zip(axes[0], models):
+        sub = df[df["model"] == m]
+        mu = sub[sub["index"] == "mu_star"].set_index("source")["value"]
+        sg = sub[sub["index"] == "sigma"].set_index("source")["value"].reindex(mu.index)
+        a.scatter(mu, sg, s=22, color=MODEL_COLORS.get(m, "#555555"), zorder=3)
+        top = float(np.nanmax(np.r_[mu.to_numpy(dtype=float), sg.to_numpy(dtype=float), 1e-300]))
+        a.plot([0, top * 1.1], [0, top * 1.1], color="#888888", ls="--", lw=0.8)
+        named = []  # the 8 largest effects named; sources at one spot (within 3 % of the axis) share a label
+        for s in mu.sort_values(ascending=False, kind="stable").index[:8]:
+            near = next((n for n in named if abs(mu[n[0]] - mu[s]) < 0.03 * top and abs(sg[n[0]] - sg[s]) < 0.03 * top),
+                        None)
+            near.append(s) if near is not None else named.append([s])
+        for n in named:
+            a.annotate(", ".join(n), (mu[n[0]], sg[n[0]]), xytext=(4, 3), textcoords="offset points", fontsize=FONT)
+        a.set_xlim(0, top * 1.15)
+        a.set_ylim(0, top * 1.15)
+        a.set_xlabel(f"μ* of '{output}' [mm]")
+        a.set_ylabel(f"σ of '{output}' [mm]")
+        a.set_title(f"{m}: Morris screening (dashed: σ = μ*)", fontsize=FONT + 1)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def efast_delta_bars(gsa, output: str = "norm"):
+    """eFAST (S1, ST) and delta (δ) indices of the error ``output`` at the representative points (mean over the
+    points), with their bootstrap half-widths, both models; one panel per method that ran."""
+    df = gsa[gsa["method"].isin(["efast", "delta"]) & (gsa["output"] == output) & (gsa["aggregation"] == "mean")]
+    methods = [m for m in ("efast", "delta") if (df["method"] == m).any()]
+    models = list(dict.fromkeys(df["model"]))
+    fig, axes = _subplots(len(methods), 1, figsize=(MAX_WIDTH_IN, 3.3 * len(methods) + 0.3), squeeze=False)
+    for a, meth in zip(axes[:, 0], methods):
+        sub = df[df["method"] == meth]
+        idxs = ("S1", "ST") if meth == "efast" else ("delta",)
+        srcs = list(dict.fromkeys(sub["source"]))
+        xpos = np.arange(len(srcs))
+        combos = [(m, i) for m in models for i in idxs]
+        width = 0.8 / len(combos)
+        for c, (m, idx) in enumerate(combos):
+            s = sub[(sub["model"] == m) & (sub["index"] == idx)].set_index("source").reindex(srcs)
+            a.bar(xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, yerr=s["conf"].fillna(0),
+                  capsize=2, color=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx != "S1" else 0.55,
+                  label=f"{m} {'δ' if idx == 'delta' else idx}")
+        a.set_xticks(xpos, srcs, rotation=45)
+        a.set_ylabel(f"{'eFAST' if meth == 'efast' else 'delta'} index ({output})")
+        a.set_ylim(bottom=0)
+        a.grid(axis="y", alpha=0.3)
+        a.set_title(f"{'eFAST S1 (light) and ST' if meth == 'efast' else 'Borgonovo δ (moment-independent)'} of "
+                    f"the error '{output}', mean over the representative points; bars: 95 % bootstrap intervals",
+                    fontsize=FONT + 1)
+        a.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    return fig
+
+
+def sketch_segments(mech, pose=None):
+    """The nominal machine as line segments in task coordinates (mm): ``[(points (k, 3) or (k, 2), style)]``,
+    ``style`` one of ``"link"``, ``"platform"``, ``"base"``; [] for a machine drawn by its workspace only.
+
+    ``pose`` is a task pose of a parallel machine (default its home / workspace centre). PAR2 is drawn from its
+    geometry and inverse kinematics; the 3-RPR and the hexapod from their joint coordinates.
+    """
+    name = getattr(mech, "name", "")
+    if name == "par2":
+        g = mech.geometry()
+        p = np.asarray(pose if pose is not None else (0.0, 560.0), dtype=float)[:2]
+        f11, f21, f12, f22 = mech.inverse(p[None])[0]
+        A1, A2 = np.array([g["D1"], 0.0]), np.array([-g["D2"], 0.0])
+        B1 = A1 + g["La1"] * np.array([np.cos(f11), -np.sin(f11)])
+        C1 = B1 + g["Lb1"] * np.array([-np.cos(f21), -np.sin(f21)])
+        B2 = A2 + g["La2"] * np.array([-np.cos(f12), -np.sin(f12)])
+        C2 = B2 + g["Lb2"] * np.array([np.cos(f22), -np.sin(f22)])
+        return [(np.array([A1, B1, C1]), "link"), (np.array([A2, B2, C2]), "link"), (np.array([C1, C2]), "platform"),
+                (np.array([A1, A2]), "base")]
+    if name == "3-rpr":
+        x, y, phi = np.asarray(pose if pose is not None else mech.home_pose, dtype=float)[:3]
+        R = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        base, plat = mech._a, np.array([x, y]) + mech._b @ R.T
+        segs = [(np.array([base[i], plat[i]]), "link") for i in range(len(base))]
+        return segs + [(np.vstack([plat, plat[:1]]), "platform"), (np.vstack([base, base[:1]]), "base")]
+    if name == "gough-stewart":
+        pose = np.asarray(pose if pose is not None else mech.home_pose, dtype=float)[None]
+        o, _, RQ = mech._nominal_parts(pose)
+        base, plat = mech.base_joints, o[0] + RQ[0]
+        segs = [(np.array([base[i], plat[i]]), "link") for i in range(len(base))]
+        return segs + [(np.vstack([plat, plat[:1]]), "platform"), (np.vstack([base, base[:1]]), "base")]
+    return []
+
+
+def _positions(mech, ws):
+    """Task positions (n, k) in mm of a workspace's poses: its points, or the forward kinematics of a joint-space
+    workspace; and the coordinate names."""
+    names = tuple(mech.output_groups[0].outputs)
+    if getattr(mech, "task_space", False):
+        cols = [list(mech.task_coordinates).index(c) for c in names]
+        return np.asarray(ws.points, dtype=float)[:, cols], names
+    return np.asarray(mech.forward(ws.q), dtype=float)[:, :len(names)], names
+
+
+def mechanism_sketch(mech, workspace, points):
+    """The nominal machine at its home pose (where the geometry allows), the workspace poses (grey: the grid or
+    samples, dashed: their bounding box) and the representative points (numbered, as in points.csv), as the
+    x–z (PAR2) or x–y projection; a spatial machine has a second, x–z panel."""
+    W, names = _positions(mech, workspace)
+    P, _ = _positions(mech, points)
+    planes = [(0, 1)] if len(names) == 2 else [(0, 1), (0, 2)]
+    fig, axes = _subplots(1, len(planes), figsize=(min(5.4 * len(planes), MAX_WIDTH_IN), 4.6), squeeze=False)
+    try:
+        segs = sketch_segments(mech, W.mean(axis=0) if mech.name == "par2" else None)
+    except Exception:  # a machine whose home pose cannot be drawn: its workspace still can
+        segs = []
+    style = {"link": dict(color="#333333", lw=2.0, marker="o", ms=4), "platform": dict(color="#d62728", lw=2.4),
+             "base": dict(color="#7f7f7f", lw=1.4, ls="--")}
+    for a, (i, j) in zip(axes[0], planes):
+        for pts, kind in segs:
+            a.plot(pts[:, i], pts[:, j], **style[kind])
+        a.plot(W[:, i], W[:, j], ".", color="#9aa6b2", ms=3, label=f"workspace ({len(W)} poses)")
+        lo, hi = W.min(axis=0), W.max(axis=0)
+        a.add_patch(Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], fill=False, ls="--", lw=0.9,
+                              edgecolor="#1f5fa8"))
+        a.plot(P[:, i], P[:, j], "D", color="#1f5fa8", ms=5, label=f"representative points ({len(P)})")
+        if len(P) <= 20:
+            for k in range(len(P)):
+                a.annotate(str(k + 1), (P[k, i], P[k, j]), xytext=(3, 3), textcoords="offset points", fontsize=FONT)
+        a.set_xlabel(f"{names[i]} [mm]")
+        a.set_ylabel(f"{names[j]} [mm]" + (" (down)" if mech.name == "par2" and names[j] == "z" else ""))
+        a.set_aspect("equal", adjustable="datalim")
+        if mech.name == "par2" and names[j] == "z" and not a.yaxis_inverted():
+            a.invert_yaxis()
+        a.grid(alpha=0.3)
+        a.set_title(f"{names[i]}–{names[j]} projection" + (", nominal machine at home" if segs else ""),
+                    fontsize=FONT + 1)
+    axes[0, 0].legend(fontsize=FONT, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
+    fig.tight_layout()
+    return fig

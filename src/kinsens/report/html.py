@@ -87,7 +87,19 @@ FIGURE_TEXT = {
                            "of the exact Monte-Carlo error; poses sorted by the Monte-Carlo P95.",
     "fig_convergence": "Workspace-aggregated Sobol ST versus the base sample size N (sub-samples of the same "
                        "design, log2 axis), one line per source; the dashed line marks the N from which the top-k "
-                       "set no longer changes.",
+                       "set no longer changes. Bands: the 95 % bootstrap half-width of the full design (gsa.csv) "
+                       "scaled by √(N_max/N); read: where the bands of two sources still overlap at the largest N, "
+                       "their order is not settled.",
+    "fig_sketch": "The nominal machine at the workspace centre (PAR2) or its home pose (3-RPR, hexapod), the "
+                  "workspace poses (grey dots, dashed box) and the representative points numbered in points.csv "
+                  "order; read: where the analysis looks, relative to the machine.",
+    "fig_morris": "Morris screening of the error norm, one panel per model: μ* (mean |elementary effect|, mm) "
+                  "across, σ (their spread, mm) up; read: sources far right matter, sources above the dashed "
+                  "line σ = μ* act through interactions or non-linearity, sources near the origin can be left "
+                  "at their tolerances.",
+    "fig_efast_delta": "eFAST S1/ST and Borgonovo's δ of the error norm, mean over the representative points, with "
+                       "95 % bootstrap intervals; read: a source ranked high here and by Sobol ST (above) is "
+                       "important whatever the estimator.",
 }
 
 #: every term of the report, defined once (rendered as the report's glossary)
@@ -106,7 +118,14 @@ GLOSSARY = {
                      "1; ST values sum to 1 or more, so ST is not a share.",
     "joint output (Gamboa)": "The multivariate Sobol index over the error components and the workspace poses together "
                              "(Gamboa et al.): the variance shares of the whole error vector field.",
+    "SI (sensitivity index)": "The paper's dimensionless index of a source at one pose: how far the end-effector "
+                              "moves per unit error of that source (the source's Jacobian column), in mm/mm or "
+                              "mm/rad. G and VG average it over the workspace.",
     "Morris μ*": "Mean absolute elementary effect of a source on the error norm, in mm per full tolerance range.",
+    "Morris σ": "Standard deviation of the elementary effects of a source (mm): large against μ* when the effect "
+                "depends on the other errors or the pose (interactions, non-linearity).",
+    "bootstrap half-width (±)": "Half the width of the 95 % bootstrap interval of an estimate; values are printed "
+                                "to the resolution it allows (two significant digits of the half-width).",
     "eFAST, delta": "eFAST: Fourier estimate of the total index. Delta: a moment-independent index (how much the "
                     "whole error distribution changes when the source is known).",
     "linear contribution": "J²σ² / ΣJ²σ²: the variance share of a source in the linearised model.",
@@ -224,6 +243,17 @@ def _pm(v, c, d: int = 3) -> str:
     return f"{v:.{dec}f} ± {c:.{dec}f}"
 
 
+#: stands for the run's wall time while the report is rendered (the time includes the rendering)
+_WALL = "\x00kinsens-wall-time\x00"
+
+
+def _wall_text(ctx) -> str:
+    """The run's one wall time as the report and the summary print it ('' without a timed run)."""
+    if getattr(ctx, "total_time_s", None) is not None:
+        return f"{ctx.total_time_s:.1f} s"
+    return _WALL if getattr(ctx, "t0", 0.0) else ""
+
+
 def _names(cell) -> list[str]:
     """A comma-separated source list of verdict.csv ('' / NaN = none)."""
     if cell is None or (isinstance(cell, float) and np.isnan(cell)):
@@ -318,6 +348,17 @@ def _text_values(rows) -> pd.DataFrame:
     return pd.DataFrame([(k, _num(v, 6) if _is_number(v) else str(v)) for k, v in rows], columns=["setting", "value"])
 
 
+def _png_size(raw: bytes) -> str:
+    """``width`` and ``height`` attributes showing a PNG at its figure size: the figures are rendered at
+    ``DPI`` = 2 × ``DISPLAY_DPI`` (one figure inch = 96 CSS px), so a 9 pt font is displayed at 9 pt."""
+    from kinsens.report.figures import DISPLAY_DPI, DPI
+
+    if raw[:8] != b"\x89PNG\r\n\x1a\n":
+        return ""
+    w, h = int.from_bytes(raw[16:20], "big"), int.from_bytes(raw[20:24], "big")
+    return f'width="{round(w * DISPLAY_DPI / DPI)}" height="{round(h * DISPLAY_DPI / DPI)}" '
+
+
 class _Doc:
     """Collects the HTML and the CSV files its captions cite."""
 
@@ -354,9 +395,10 @@ class _Doc:
         name = self.figures.get(key)
         if not name or not (self.folder / name).is_file():
             return False
-        data = base64.b64encode((self.folder / name).read_bytes()).decode("ascii")
+        raw = (self.folder / name).read_bytes()
+        data = base64.b64encode(raw).decode("ascii")
         cap = caption if caption is not None else FIGURE_TEXT.get(key, "")
-        self.add(f'<figure class="fig"><img alt="{_e(key)}" src="data:image/png;base64,{data}">'
+        self.add(f'<figure class="fig"><img alt="{_e(key)}" {_png_size(raw)}src="data:image/png;base64,{data}">'
                  f"<figcaption>{_e(cap)} File: {_e(name)}</figcaption></figure>")
         self.shown.append(key)
         return True
@@ -539,6 +581,7 @@ def _sec_study(d: _Doc, ctx, manifest: dict | None) -> None:
     d.table(_text_values(wrows), f"study file {spec.path} [workspace]",
             "Workspace on which G, VG and the Monte-Carlo indices are computed.")
     d.row(False)
+    d.figure("fig_sketch")
     pts = f.get("points")
     if pts is not None and len(pts):
         tab = pts.drop_duplicates("point")[["point", *_coords(pts, mech)]]
@@ -600,9 +643,9 @@ def _sec_study(d: _Doc, ctx, manifest: dict | None) -> None:
             how = "<code>--quick</code>" if getattr(ctx, "quick", False) else "<code>--samples</code>"
             d.add(f'<div class="info">Reduced run ({how}): {_e("; ".join(reduced) or "sample sizes capped")}. '
                   "Intervals are wider than in the full study.</div>")
-    wall = getattr(ctx, "wall_time_s", None)
-    if wall is not None:
-        rows.append(("wall time (computation)", f"{wall:.1f} s"))
+    wall = _wall_text(ctx)
+    if wall:
+        rows.append(("wall time of the run", wall))
     versions, vsrc = None, "manifest.json (versions)"
     if manifest is not None:
         versions = manifest.get("versions")
@@ -614,7 +657,7 @@ def _sec_study(d: _Doc, ctx, manifest: dict | None) -> None:
         except Exception:  # pragma: no cover - defensive
             versions = None
     rows += [(f"version: {k}", v) for k, v in (versions or {}).items()]
-    d.table(_text_values(rows), f"study file {spec.path} [analysis]; wall time: manifest.json"
+    d.table(_text_values(rows), f"study file {spec.path} [analysis]; wall time: manifest.json total_time_s"
             + (f"; versions: {vsrc}" if versions else ""))
 
 
@@ -714,6 +757,8 @@ def _sec_mc(d: _Doc, ctx) -> None:
         d.table(tab, "errors.csv (aggregated per model)", "Error statistics of the sampled machines.")
     d.figure("fig_error_histograms")
     d.figure("fig_dominant_source")
+    d.figure("fig_morris")
+    d.figure("fig_efast_delta")
 
 
 def _sec_ranking(d: _Doc, ctx) -> None:
@@ -1041,9 +1086,9 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
     answer = _decision(ctx)
     if answer:
         L += ["## The answer", "", " ".join(answer), ""]
-    wall = getattr(ctx, "wall_time_s", None)
+    wall = _wall_text(ctx)
     L.append(f"Study file {spec.path} (sha256 {spec.sha256[:12]}…), seed {spec.seed}"
-             + (f", wall time {wall:.1f} s." if wall is not None else "."))
+             + (f", wall time of the run {wall}." if wall else "."))
     L.append(f"Mechanism {mech.describe()}; models {', '.join(spec.models)}; methods "
              f"{', '.join(spec.methods) or 'none (deterministic only)'}.")
     if mech.geometry_inferred:
@@ -1119,12 +1164,22 @@ def write_report(ctx, folder: Path) -> str:
         The study folder. ``manifest.json`` is read for the versions when
         present.
     """
+    import time
+
     folder = Path(folder)
     man_path = folder / "manifest.json"
     manifest = json.loads(man_path.read_text()) if man_path.is_file() else None
+    if manifest is not None and manifest.get("total_time_s") is not None:  # a written run: quote its time
+        ctx.total_time_s = manifest["total_time_s"]
     page, _ = _render_html(ctx, folder, manifest)
-    (folder / "report.html").write_text(page, encoding="utf-8")
     text = summary_text(ctx, folder, manifest)
+    if getattr(ctx, "total_time_s", None) is None and getattr(ctx, "t0", 0.0):
+        # the run's wall time, measured now that everything but writing these two files is done; the
+        # pipeline writes the same number into manifest.json (total_time_s)
+        ctx.total_time_s = round(time.perf_counter() - ctx.t0, 3)
+    wall = _wall_text(ctx)
+    page, text = page.replace(_WALL, wall), text.replace(_WALL, wall)
+    (folder / "report.html").write_text(page, encoding="utf-8")
     (folder / "summary.md").write_text(text, encoding="utf-8")
     return text
 

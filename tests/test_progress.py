@@ -1,0 +1,29 @@
+"""Progress over every stage of a run (one line per stage on stderr), silent with --quiet."""
+
+import re
+
+from kinsens.cli import main
+
+from .test_cli import MC_STUDY
+
+STUDY = MC_STUDY.replace('methods = ["sobol", "morris", "efast"]', 'methods = ["sobol"]')
+STAGES = ("prepare", "deterministic", "design", "monte_carlo", "compare", "figures", "report")
+
+
+def _run(tmp_path, capsys, *extra):
+    p = tmp_path / "s.toml"
+    p.write_text(STUDY)
+    out = tmp_path / f"out{len(extra)}"
+    assert main(["run", str(p), "--out", str(out), "--quick", "--n-jobs", "1", *extra]) == 0
+    return capsys.readouterr()
+
+
+def test_every_stage_reports_on_stderr_and_quiet_is_silent(tmp_path, capsys):
+    cap = _run(tmp_path, capsys)
+    lines = [ln for ln in cap.err.splitlines() if re.match(r"kinsens: \w+ done in \d+\.\d\d s", ln)]
+    done = [ln.split()[1] for ln in lines]
+    assert done == list(STAGES), cap.err  # every stage, once, in the order it runs
+    assert re.search(r"figures done in .* \(\d+ figures\)", cap.err)
+    assert "## The answer" in cap.out and "done in" not in cap.out  # progress never on stdout
+    quiet = _run(tmp_path, capsys, "--quiet", "--no-figures")
+    assert quiet.err == "" and quiet.out == ""
