@@ -26,4 +26,5 @@ def test_every_stage_reports_on_stderr_and_quiet_is_silent(tmp_path, capsys):
     assert re.search(r"figures done in .* \(\d+ figures\)", cap.err)
     assert "## The answer" in cap.out and "done in" not in cap.out  # progress never on stdout
     quiet = _run(tmp_path, capsys, "--quiet", "--no-figures")
-    assert quiet.err == "" and quiet.out == ""
+    # no progress: only the one line naming the report (test_cli_list), nothing on stdout
+    assert quiet.out == "" and len(quiet.err.splitlines()) == 1 and quiet.err.startswith("kinsens: wrote ")
