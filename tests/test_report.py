@@ -370,6 +370,19 @@ def test_tolerance_stack_in_report(mc):
     assert f"closed-loop: over the workspace the worst-case stack reaches {wc:.3g} mm" in summary
 
 
+def test_one_wall_time_in_report_summary_and_manifest(mc):
+    """report.html and summary.md quote the same wall time: the manifest's total_time_s (to 0.1 s)."""
+    import json
+
+    ctx, summary = mc
+    total = json.loads((ctx.out / "manifest.json").read_text())["total_time_s"]
+    assert total is not None and total >= json.loads((ctx.out / "manifest.json").read_text())["wall_time_s"]
+    text = f"{total:.1f} s"
+    assert f"wall time of the run {text}." in summary
+    assert f"<td>wall time of the run</td><td>{text}</td>" in _html(ctx)
+    assert len(re.findall(r"wall time", summary)) == 1 and "\x00" not in summary + _html(ctx)
+
+
 def test_numbers_printed_to_their_resolution():
     from kinsens.report.html import _num, _pm
 

@@ -730,7 +730,7 @@ def calibration_spectrum(spectrum, thresholds=None, ax=None):
     ax.tick_params(labelsize=FONT)
     ax.grid(alpha=0.3, which="both")
     ax.set_title("Spectrum of the scaled identification Jacobian W J S", fontsize=FONT + 1)
-    ax.legend(fontsize=FONT, loc="lower left", framealpha=0.9)
+    ax.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the spectrum
     if own:
         fig.tight_layout()
     return fig
@@ -815,7 +815,7 @@ def calibration_sweep_plot(sweep, stat="rms"):
         ax.grid(alpha=0.3, which="both")
         ax.set_title(f"{g}: residual vs poses and noise" + (f" ({' = '.join(models)})" if same and len(models) > 1
                                                              else ""), fontsize=FONT + 1)
-        ax.legend(fontsize=FONT, loc="best", framealpha=0.9)
+        ax.legend(fontsize=FONT, loc="upper center", bbox_to_anchor=(0.5, -0.2))  # off the curves
     fig.tight_layout()
     return fig
 
