@@ -891,10 +891,10 @@ def allocation_bars(allocation, whatif, target_level=None):
     ax.bar(x, f - 1.0, bottom=1.0, color=np.where(f < 1, "#b3261e", "#1e7b34"), edgecolor="k", lw=0.4)
     for xi, fi, b in zip(x, f, a["bound"]):
         if b in ("lower", "upper"):
-            ax.annotate(b, (xi, fi), ha="center", va="bottom" if fi >= 1 else "top", fontsize=FONT - 2)
+            ax.annotate(b, (xi, fi), ha="center", va="bottom" if fi >= 1 else "top", fontsize=FONT)
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_yscale("log")
-    ax.set_xticks(x, list(a["source"]), rotation=60, ha="right", fontsize=FONT - 1)
+    ax.set_xticks(x, list(a["source"]), rotation=60, ha="right", fontsize=FONT)
     ax.set_ylabel("tolerance after / before", fontsize=FONT)
     ax.set_title(f"allocated tolerances ({a['model'].iloc[0]})", fontsize=FONT + 1)
     ax.tick_params(labelsize=FONT)
@@ -911,7 +911,7 @@ def allocation_bars(allocation, whatif, target_level=None):
                     capsize=2, lw=0.8, label=sc.replace("_", "-"))
         if sc == "top_k":
             for k, c, yy in zip(sub["k"], sub["cost"], y):
-                bx.annotate(str(k), (c, 100 * yy), xytext=(4, -10), textcoords="offset points", fontsize=FONT - 2)
+                bx.annotate(str(k), (c, 100 * yy), xytext=(4, -10), textcoords="offset points", fontsize=FONT)
     if target_level is not None:
         bx.axhline(100 * target_level, color="#b3261e", ls="--", lw=0.9, label=f"target {100 * target_level:g} %")
     bx.set_xlabel("cost (a + b / t summed)", fontsize=FONT)
@@ -919,7 +919,7 @@ def allocation_bars(allocation, whatif, target_level=None):
     bx.set_title("cost and verified yield", fontsize=FONT + 1)
     bx.tick_params(labelsize=FONT)
     bx.grid(alpha=0.3)
-    bx.legend(fontsize=FONT - 2, loc="lower right")
+    bx.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return fig
 

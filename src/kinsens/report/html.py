@@ -1292,6 +1292,20 @@ FIGURE_TEXT.update({
                            "calibration is what a calibration cannot see (calibration_gsa.csv).",
 })
 GLOSSARY.update({
+    "yield, Clopper–Pearson bounds": "Yield: the share of sampled machines that meet the spec. Its Clopper–Pearson "
+                                     "interval is the exact binomial confidence interval of that share from the "
+                                     "number of independent machines; with none failing out of N, the defect rate is "
+                                     "only known to be below about 3/N (the rule of three).",
+    "Cpk": "Process capability of one signed error direction against ±spec: min(spec − μ, spec + μ) / 3σ (≥ 1.33 is "
+           "the usual requirement); the percentile form replaces μ and 3σ by the median and half the P0.135–P99.865 "
+           "span, with no normality assumed. The error norm is one-sided, so capability is given per direction.",
+    "tolerance allocation": "The cheapest set of tolerances (cost a + b/t per source) that meets the spec, optimised "
+                            "on the linearised model and verified by Monte-Carlo through the exact kinematics.",
+    "claim (fig6-…)": "A qualitative statement of the paper about its Figs. 6–9, checked on each model (claims.csv).",
+})
+
+
+GLOSSARY.update({
     "identifiable / base set": "A calibration can estimate a set of independent combinations of the sources (the "
                                "rank of the scaled identification Jacobian); the base set is one choice of that "
                                "many sources (QR with column pivoting). A source outside it is redundant (a "
