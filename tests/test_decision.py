@@ -1,6 +1,7 @@
 """The answer-first decision paragraph (kinsens.compare.decision): built from the frames only."""
 
 import numpy as np
+import pytest
 import pandas as pd
 
 from kinsens.compare.decision import decision_sentences, exact_model, reference_method
@@ -149,3 +150,17 @@ def test_group_sentences_ties_and_spread():
                              GROUPS2[:1], "closed-loop")
     assert "both put l2 first" in pos
     assert group_sentences({"gsa": None, "ranking": None}, GROUPS2, "closed-loop") == []
+
+
+def test_tie_levels_read_no_order_into_noise():
+    from kinsens.compare.decision import _kendall, tie_levels
+
+    st, conf = np.array([0.473, 0.471, 0.0, 0.0]), np.array([0.018, 0.015, 0.0, 0.0])
+    assert list(tie_levels(st, conf)) == [1, 1, 0, 0]
+    g = np.array([47.0, 47.0 + 1e-9, 0.0, 0.0])
+    g_levels = tie_levels(g, 1e-6 * g.max())
+    # phi11/phi12 tied in both: full agreement, whichever way the noise falls
+    assert _kendall(g_levels, tie_levels(st, conf)) == pytest.approx(1.0)
+    assert _kendall(g_levels, tie_levels(st[[1, 0, 2, 3]], conf[[1, 0, 2, 3]])) == pytest.approx(1.0)
+    # a gap larger than both half-widths is an order
+    assert list(tie_levels([0.1, 0.2, 0.35], [0.01, 0.01, 0.01])) == [0, 1, 2]

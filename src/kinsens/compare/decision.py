@@ -130,6 +130,22 @@ def _kendall(a: np.ndarray, b: np.ndarray) -> float:
     return _rank_corr(np.asarray(a, dtype=float), np.asarray(b, dtype=float))[0]
 
 
+def tie_levels(values, conf) -> np.ndarray:
+    """Values made equal where they cannot be told apart: sorted, a value joins the tie group of the one below it
+    when their gap is within the larger of their half-widths ``conf``. Returns each value's group level (its
+    rank), so that a rank correlation counts such sources as tied instead of reading noise as an order."""
+    v = np.asarray(values, dtype=float)
+    c = np.broadcast_to(np.asarray(conf, dtype=float), v.shape)
+    order = np.argsort(v, kind="stable")
+    level = np.empty(v.size)
+    k = 0
+    for i, j in enumerate(order):
+        if i and v[j] - v[order[i - 1]] > max(c[j], c[order[i - 1]]):
+            k += 1
+        level[j] = k
+    return level
+
+
 def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dominant: bool = True) -> list[str]:
     """Per output group of the exact model: what dominates it, and whether the paper's G agrees with Sobol.
 
@@ -154,7 +170,10 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
     agreement is Kendall's tau-b between ``|G_<norm>|`` and Sobol ST over the
     sources of one unit group (G of a length and G of an angle are not
     comparable), "agrees" from :data:`AGREE_TAU`'s first threshold, "agrees in
-    part" from its second.
+    part" from its second. Sources that cannot be told apart count as tied
+    (:func:`tie_levels`: G within 1e-6 of its largest value, Sobol ST within
+    the bootstrap half-widths), so that noise between tied sources is not read
+    as an order.
     """
     gsa, ranking = frames.get("gsa"), frames.get("ranking")
     if gsa is None or ranking is None or not len(gsa):
@@ -192,7 +211,9 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
             sub = sub[sub["source"].isin(st.index)]
             if len(sub) < 3:
                 continue
-            tau = _kendall(sub["score"].abs().to_numpy(), st.loc[sub["source"]].to_numpy())
+            g_abs = sub["score"].abs().to_numpy(dtype=float)
+            tau = _kendall(tie_levels(g_abs, 1e-6 * max(float(np.nanmax(g_abs)), 1e-300)),
+                           tie_levels(st.loc[sub["source"]].to_numpy(), conf.loc[sub["source"]].to_numpy()))
             if not np.isfinite(tau):
                 continue
             word = ("agrees" if tau >= AGREE_TAU[0] else "agrees in part" if tau >= AGREE_TAU[1]
