@@ -244,3 +244,17 @@ def test_study_takes_the_optional_tables_as_keywords():
                                                              "grid": [3, 2]},
                       tolerances={"linear": 0.1, "angular": 0.1}, calibration={"measure": "bogus"})
     assert _study().spec.allocation["sources"] == {"phi11": {"b": 2.0}}
+
+
+def test_allocation_figure_readable(small):
+    """The allocation figure keeps the report's figure rules: no text below 9 pt where shown, no legend on data."""
+    from kinsens.report import figures as plotting
+
+    from .test_report import _displayed_scale, _legend_hits, _small_texts
+
+    jobs = plotting.allocation_figure_jobs(small)
+    assert set(jobs) == {"fig_allocation"}
+    with plotting.style():
+        fig = jobs["fig_allocation"]()
+        assert not _small_texts(fig, _displayed_scale(fig))
+        assert not _legend_hits(fig)

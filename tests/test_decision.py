@@ -164,3 +164,16 @@ def test_tie_levels_read_no_order_into_noise():
     assert _kendall(g_levels, tie_levels(st[[1, 0, 2, 3]], conf[[1, 0, 2, 3]])) == pytest.approx(1.0)
     # a gap larger than both half-widths is an order
     assert list(tie_levels([0.1, 0.2, 0.35], [0.01, 0.01, 0.01])) == [0, 1, 2]
+
+
+def test_group_sentences_skip_undefined_g():
+    """Where Se is undefined G is NaN: those sources are left out of the agreement, without a warning."""
+    import warnings
+
+    from kinsens.compare.decision import group_sentences
+
+    st = [0.5, 0.4, 0.05, 0.03, 0.01, 0.01]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        (pos,) = group_sentences(_group_frames(st, st, [np.nan] * 6, [np.nan] * 6), GROUPS2[:1], "closed-loop")
+    assert "Kendall" not in pos and "nan" not in pos

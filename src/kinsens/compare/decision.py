@@ -208,8 +208,8 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
         g = ranking[(ranking["model"] == model) & (ranking["method"] == f"G_{norm}")]
         bits = []
         for unit, sub in g.groupby("group", sort=False):
-            sub = sub[sub["source"].isin(st.index)]
-            if len(sub) < 3:
+            sub = sub[sub["source"].isin(st.index) & np.isfinite(sub["score"].to_numpy(dtype=float))]
+            if len(sub) < 3:  # too few sources with a defined G (Se undefined: undefined.csv)
                 continue
             g_abs = sub["score"].abs().to_numpy(dtype=float)
             tau = _kendall(tie_levels(g_abs, 1e-6 * max(float(np.nanmax(g_abs)), 1e-300)),
