@@ -125,9 +125,9 @@ AGREE_TAU = (0.7, 0.3)
 
 
 def _kendall(a: np.ndarray, b: np.ndarray) -> float:
-    from kinsens.compare.ranking import _rank_corr
+    from kinsens.compare.ranking import rank_correlation
 
-    return _rank_corr(np.asarray(a, dtype=float), np.asarray(b, dtype=float))[0]
+    return rank_correlation(np.asarray(a, dtype=float), np.asarray(b, dtype=float))[0]
 
 
 def tie_levels(values, conf) -> np.ndarray:

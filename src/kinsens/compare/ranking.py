@@ -67,6 +67,7 @@ from kinsens._validation import where as _where
 __all__ = [
     "RTOL",
     "ATOL",
+    "rank_correlation",
     "rank_scores",
     "top_k",
     "jaccard",
@@ -424,7 +425,7 @@ def topk_jaccard(ranked_a: pd.DataFrame, ranked_b: pd.DataFrame, k: int) -> floa
     return jaccard(_top_set(a, k), _top_set(b, k))
 
 
-def _rank_corr(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+def rank_correlation(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Kendall tau-b and Spearman rho, NaN (silently) if undefined."""
     ok = ~np.isnan(x) & ~np.isnan(y)
     x, y = x[ok], y[ok]
@@ -507,7 +508,7 @@ def agreement(ranked: pd.DataFrame, k: int) -> pd.DataFrame:
     rows = []
     for (ka, _), (kb, _) in combinations(groups, 2):
         (xa, ta), (xb, tb) = info[ka], info[kb]
-        tau, rho = _rank_corr(xa, xb)
+        tau, rho = rank_correlation(xa, xb)
         rows.append({
             "model_a": ka[0], "method_a": ka[1], "model_b": kb[0], "method_b": kb[1],
             "kendall_tau": tau, "spearman_rho": rho, "k": k,
