@@ -1929,6 +1929,9 @@ def _markdown(report: dict) -> str:
     L = [f"# kinsens benchmark ({'quick' if report['settings']['quick'] else 'full'})", "",
          f"Run {report['started']}, total wall time {report['wall_time_s']:.0f} s. Every target is a ratio "
          f"against a baseline measured in the same run; figures are median / min / max over repeats.", "",
+         *([f"**Some cases only** (`main_bench(only=...)`): {', '.join(k for k, _ in CASE_TITLES if k in report['cases'])}"
+            f"; not run: {', '.join(k for k, _ in CASE_TITLES if k not in report['cases'])}.", ""]
+           if any(k not in report["cases"] for k, _ in CASE_TITLES) else []),
          "## Machine", "",
          f"* CPU: {m['cpu_model']} (family {m['cpu'].get('cpu family')}, model {m['cpu'].get('model')}), "
          f"nproc {m['nproc']} (affinity {m['nproc_affinity']}), memory {_g(m['memory_gb'])} GB",
