@@ -368,5 +368,15 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
             req = f"{spec_mm:g} mm" + (f" and {spec_arcsec:g} arcsec" if spec_arcsec else "")
             s += (f"; {100 * frac:.1f} % of the sampled machines meet the {req} spec at every pose, and "
                   f"the worst pose {w['pose']} has P95 = {float(w['p95_mm']):.3g} mm (design_review.csv)")
+            err = frames.get("errors")
+            if spec_arcsec and err is not None and "rot_p95_arcsec" in err:
+                e = err[err["model"] == model]
+                if len(e) and np.isfinite(e["rot_p95_arcsec"].to_numpy(dtype=float)).any():
+                    k = e["rot_p95_arcsec"].astype(float).idxmax()
+                    rot = float(e.loc[k, "rot_p95_arcsec"])
+                    s += (f"; the orientation error's P95 reaches {rot:.3g} arcsec at {e.loc[k, 'pose']} against "
+                          f"the {spec_arcsec:g} arcsec spec (errors.csv)"
+                          + (", so orientation, not position, is what fails the spec there" if rot > spec_arcsec
+                             and float(w['p95_mm']) <= spec_mm else ""))
         out.append(s + ".")
     return out

@@ -537,8 +537,29 @@ def _decision(ctx) -> list[str]:
     per_group = group_sentences(ctx.frames, [(g.name, g.joint, g.norm) for g in mech_groups],
                                 exact_model(spec.models), share=spec.vital_share, dominant=len(mech_groups) > 1)
     out = out[:1] + per_group + out[1:]
+    if _has_allocation(ctx):  # the study's own question first
+        out = out[:1] + [_allocation_lines(ctx)[0]] + out[1:]
+    rob = _robust_answer(ctx)
+    if rob:
+        out = out[:1] + [rob] + out[1:]
     cal = _cal_answer(ctx)
     return out + [cal] if cal else out
+
+
+def _robust_answer(ctx) -> str:
+    """One sentence: how often the headline conclusions hold over the [robustness] geometries."""
+    rs = ctx.frames.get("robustness_summary")
+    if rs is None or not len(rs):
+        return ""
+    nb = rs[(rs["set"] == "neighbourhood") & (rs["geometries"] > 0)]
+    if not len(nb):
+        return ""
+    always = list(nb.loc[nb["holds"] == nb["geometries"], "conclusion"])
+    other = nb[nb["holds"] < nb["geometries"]]
+    parts = ([f"{_list(always)} hold at every one"] if always else []) + [
+        f"{r.conclusion} at {int(r.holds)} of {int(r.geometries)}" for r in other.itertuples()]
+    return (f"Over {int(nb['geometries'].max())} geometries drawn around the inferred one (the robustness sweep, "
+            f"robustness_summary.csv): " + "; ".join(parts) + ".")
 
 
 def _headlines(ctx) -> list[str]:
@@ -1162,7 +1183,7 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
     L.append(f"Mechanism {mech.describe()}; models {', '.join(spec.models)}; methods "
              f"{', '.join(spec.methods) or 'none (deterministic only)'}.")
     if mech.geometry_inferred:
-        L.append(f"**Geometry inferred.** {ctx.mechanism.geometry_note}")
+        L.append(f"**Geometry not published.** {ctx.mechanism.geometry_note}")
     cfg = getattr(ctx, "mc_config", None)
     if spec.methods and cfg is not None:
         L.append(f"Monte-Carlo: N = {cfg.samples}" + (f" (reduced from {spec.samples})" if cfg.samples < spec.samples
@@ -1758,7 +1779,13 @@ def _allocation_lines(ctx) -> list[str]:
                    f"{100 * float(al['yield']):.2f} % at the pose where it is lowest ({conf} Clopper–Pearson "
                    f"{100 * float(al['yield_lo']):.2f} – {100 * float(al['yield_hi']):.2f} %), "
                    f"{100 * float(al['yield_all_poses']):.2f} % of the machines meet the spec at every pose, largest "
-                   f"P95 {float(al['p95_max_mm']):.3f} mm (allocation_whatif.csv).")
+                   f"P95 {float(al['p95_max_mm']):.3f} mm (allocation_whatif.csv)."
+                   + (f" It is met on the point estimate only: the lower Clopper–Pearson bound "
+                      f"{100 * float(al['yield_lo']):.2f} % is below the {100 * spec.allocation['yield']:g} % target, "
+                      f"so the target is not shown at {conf} confidence on these {n} machines (raise mc_samples, or "
+                      "aim above the target)."
+                      if spec.allocation.get("target") == "yield" and float(al["yield_lo"]) < spec.allocation["yield"]
+                      else ""))
     else:
         out.append(f"Target: {_target_text(spec)} ({model} model). NOT MET: {status}; the best set tried reaches a "
                    f"yield of {100 * float(al['yield']):.2f} % ({conf} Clopper–Pearson "
