@@ -230,6 +230,8 @@ def test_report_answers_with_the_cheapest_tolerances(small, tmp_path):
     assert heading == "9. Tolerance allocation: the cheapest tolerances that meet the spec"
     assert f'<h2 id="s9">{heading}</h2>' in page and 'href="#s9"' in page
     assert f"## {heading.split('. ', 1)[1]}" in summary
+    answer = summary.split("## The answer\n\n")[1].split("\n\n")[0]
+    assert "Target: at least 95 %" in answer.split(". ", 1)[1]  # the allocation answers right after what dominates
     line = next(x for x in summary.splitlines() if x.startswith("- Target: at least 95 %"))
     assert f"cost {w.loc['allocated', 'cost']:.4g} against {w.loc['initial', 'cost']:.4g}" in line
     assert f"verified yield {100 * w.loc['allocated', 'yield']:.2f} %" in line

@@ -177,3 +177,20 @@ def test_group_sentences_skip_undefined_g():
         warnings.simplefilter("error")
         (pos,) = group_sentences(_group_frames(st, st, [np.nan] * 6, [np.nan] * 6), GROUPS2[:1], "closed-loop")
     assert "Kendall" not in pos and "nan" not in pos
+
+
+def test_orientation_spec_is_named_when_it_is_what_fails():
+    """A position P95 inside spec_mm while the orientation P95 exceeds spec_arcsec: the answer says which fails."""
+    f = _frames(ST, G)
+    f["design_review"] = pd.DataFrame({"model": ["closed-loop"] * 2, "pose": ["a", "b"], "p95_mm": [0.03, 0.035],
+                                       "worst": [False, True]})
+    f["contributors"] = pd.DataFrame({"model": ["closed-loop"], "p_meet_all_poses": [0.56]})
+    f["errors"] = pd.DataFrame({"model": ["closed-loop"] * 2, "pose": ["a", "b"], "rot_p95_arcsec": [46.5, 20.0]})
+    out = " ".join(decision_sentences(f, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10, spec_mm=0.05,
+                                      spec_arcsec=30.0))
+    assert "the orientation error's P95 reaches 46.5 arcsec at a against the 30 arcsec spec (errors.csv), so " \
+           "orientation, not position, is what fails the spec there" in out
+    f["errors"]["rot_p95_arcsec"] = [25.0, 20.0]
+    out = " ".join(decision_sentences(f, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10, spec_mm=0.05,
+                                      spec_arcsec=30.0))
+    assert "reaches 25 arcsec" in out and "not position" not in out

@@ -155,3 +155,13 @@ def test_sweep_report_follows_the_schema_and_says_it_in_words(sweep, tmp_path):
     n = sweep.frames["robustness_summary"].set_index(["conclusion", "set"]).loc[
         ("closed-loop-zero-columns", "neighbourhood")]
     assert f"holds at {n['holds']} of {n['geometries']} sampled geometries" in summary
+
+
+def test_sweep_answer_says_how_often_the_conclusions_hold(sweep, tmp_path):
+    out = sweep.write(tmp_path / "a", figures=False)
+    answer = (out / "summary.md").read_text().split("## The answer\n\n")[1].split("\n\n")[0]
+    nb = sweep.frames["robustness_summary"]
+    nb = nb[(nb["set"] == "neighbourhood") & (nb["geometries"] > 0)]
+    assert f"Over {int(nb['geometries'].max())} geometries drawn around the inferred one" in answer
+    for r in nb.itertuples():
+        assert r.conclusion in answer
