@@ -284,7 +284,8 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
             s = (f"On {where} no small set of sources dominates the error: it takes {len(inset)} of {len(sub)} "
                  f"sources to hold {held:.0f} % of the {words}, the largest being "
                  + _list(f"{r.source} ({100 * r.share:.0f} %)" for r in top.itertuples())
-                 + " (vital_sets.csv); tightening any one tolerance buys little, so tighten them in that order")
+                 + " (vital_sets.csv); tightening any one tolerance buys little: tighten them by decreasing share, "
+                 "sources whose scores lie within one another's bootstrap intervals counting as equal")
         elif len(inset) and vrow["rule"] == "share":
             held = 100 * float(inset["share"].sum())
             s = (f"On {where} the error is dominated by {_list(inset['source'])}, which hold {held:.0f} % of the "
