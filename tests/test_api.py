@@ -109,6 +109,43 @@ def test_import_is_light_and_leaves_the_backend_alone():
     assert r.stdout.strip() == "[]", r.stdout + r.stderr
 
 
+def test_a_monte_carlo_worker_loads_no_heavy_module(tmp_path):
+    """A worker unpickles and runs the kernel's chunk task: numpy and scipy.special only (no scipy.stats,
+    pandas, SALib or matplotlib, ~1.5 s of imports in every worker otherwise)."""
+    import pickle
+
+    import numpy as np
+
+    from kinsens.gsa.sobol import draw_resample_index
+    from kinsens.montecarlo.designs import MCConfig
+    from kinsens.montecarlo.kernel import chunk_task
+    from kinsens.seeds import spawn
+
+    mech = PAR2()
+    q = mech.inverse(np.array([[0.0, 560.0], [40.0, 520.0]]))
+    D, N = len(mech.source_names), 32
+    X = {"sobol": np.random.default_rng(1).uniform(-0.01, 0.01, (N * (D + 2), D)),
+         "morris": np.random.default_rng(2).uniform(-0.01, 0.01, (4 * (D + 1), D))}
+    args = (mech, "closed-loop", q, mech.jacobian("closed-loop", q), np.ones(D, bool), X,
+            draw_resample_index(N, 10, seed=1), spawn(np.random.SeedSequence(3), len(q)),
+            MCConfig(samples=N, trajectories=4, bootstrap=10), [])
+    (tmp_path / "task.pkl").write_bytes(pickle.dumps((chunk_task, args)))
+    heavy = ("SALib", "scipy.stats", "pandas", "matplotlib", "dask")
+    code = (f"import pickle, sys; f, a = pickle.load(open({str(tmp_path / 'task.pkl')!r}, 'rb')); r = f(*a); "
+            f"assert 'sobol_ST' in r and 'morris_mu_star' in r; print([m for m in {heavy!r} if m in sys.modules])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_z_quantile_is_scipy_norm_ppf():
+    from scipy.stats import norm
+
+    from kinsens._validation import z_quantile
+
+    for c in (0.5, 0.8, 0.9, 0.95, 0.99, 0.999):
+        assert z_quantile(c) == pytest.approx(float(norm.ppf(0.5 + c / 2)), rel=1e-15, abs=0)
+
+
 def test_example_script_runs(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "examples" / "flagship.py"), "--quick", "--out",
                         str(tmp_path / "flagship")], capture_output=True, text=True, cwd=tmp_path, timeout=300)

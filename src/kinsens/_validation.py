@@ -131,7 +131,12 @@ def check_conf_level(conf_level, owner: str) -> float:
 
 
 def z_quantile(conf_level: float) -> float:
-    """Two-sided normal quantile, as SALib: ``norm.ppf(0.5 + conf_level / 2)``."""
-    from scipy.stats import norm
+    """Two-sided normal quantile, as SALib: ``norm.ppf(0.5 + conf_level / 2)``.
 
-    return float(norm.ppf(0.5 + conf_level / 2))
+    Computed by ``scipy.special.ndtri``, the function ``norm.ppf`` evaluates
+    (equal to it, tested), without importing scipy.stats (~1 s in every
+    Monte-Carlo worker).
+    """
+    from scipy.special import ndtri
+
+    return float(ndtri(0.5 + conf_level / 2))

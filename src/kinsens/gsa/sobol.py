@@ -55,7 +55,6 @@ from dataclasses import dataclass
 from numbers import Integral
 
 import numpy as np
-import pandas as pd
 
 from kinsens._blas import single_thread_blas
 from kinsens._validation import check_conf_level, check_int, z_quantile
@@ -337,7 +336,7 @@ class SobolEstimate:
         """The leading (output) shape ``...``."""
         return self.S1.shape[:-1]
 
-    def to_frame(self, output_names=None, source_names=None) -> pd.DataFrame:
+    def to_frame(self, output_names=None, source_names=None):
         """Tidy table of the first- and total-order indices.
 
         Parameters
@@ -377,6 +376,8 @@ class SobolEstimate:
                 )
         value = np.stack([self.S1.reshape(M, D), self.ST.reshape(M, D)], axis=1)
         conf = np.stack([self.S1_conf.reshape(M, D), self.ST_conf.reshape(M, D)], axis=1)
+        import pandas as pd
+
         return pd.DataFrame(
             {
                 "output": np.repeat(outs, 2 * D),

@@ -3,17 +3,16 @@
 ``designs`` draws the samples once in the parent, ``kernel`` evaluates a chunk
 of poses in a worker, ``driver`` streams the chunks through joblib, and
 ``result`` holds the per-pose indices and their workspace aggregation.
+
+The names are loaded on first use, so a worker that unpickles the kernel's
+task imports the kernel and its estimators only (not pandas).
 """
 
-from kinsens.montecarlo.designs import (
-           POINT_METHODS,
-           WORKSPACE_METHODS,
-           MCConfig,
-           sample_methods,
-)
-from kinsens.montecarlo.driver import run_monte_carlo
-from kinsens.montecarlo.kernel import linear_contributions
-from kinsens.montecarlo.result import MCResult
+from kinsens._lazy import lazy_exports
 
-__all__ = ["MCConfig", "MCResult", "POINT_METHODS", "WORKSPACE_METHODS", "linear_contributions", "run_monte_carlo",
-           "sample_methods"]
+_NAMES = {"POINT_METHODS": "kinsens.montecarlo.designs", "WORKSPACE_METHODS": "kinsens.montecarlo.designs",
+          "MCConfig": "kinsens.montecarlo.designs", "sample_methods": "kinsens.montecarlo.designs",
+          "run_monte_carlo": "kinsens.montecarlo.driver", "linear_contributions": "kinsens.montecarlo.kernel",
+          "MCResult": "kinsens.montecarlo.result"}
+__all__ = sorted(_NAMES)
+__getattr__, __dir__ = lazy_exports(__name__, _NAMES)

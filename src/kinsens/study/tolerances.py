@@ -19,7 +19,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from kinsens._validation import check_choice, check_nonnegative, check_positive
 
@@ -67,6 +66,8 @@ class Tolerance:
 
     def frozen(self):
         """The scipy.stats distribution (internal units)."""
+        from scipy import stats
+
         t, k = self.t, self.k
         if self.distribution == "uniform":
             return stats.uniform(loc=-t, scale=2 * t)
