@@ -2,7 +2,7 @@
 
 Tolerances (the arithmetic that differs, kinsens.mechanisms.compiled):
 
-* PAR2: the kernel takes cos/sin of (commanded + offset) by the angle-addition
+* PAR2 (closed loop and chain sum): the kernel takes cos/sin of (commanded + offset) by the angle-addition
   formulas, the numpy path takes cos/sin of the rounded sum: they differ by a
   few ulp of 1 (≤ ~1e-15), times the arm lengths (≤ 10³ mm) and the
   amplification of the circle intersection (≤ ~10 away from the singularity):
@@ -57,6 +57,18 @@ def test_par2_kernel_equals_numpy(seed, scale, atol):
     if scale >= 150.0:  # ±150 mm / ±150° errors: some machines do not assemble, both paths flag the same
         assert 0 < (~oka).sum() < oka.size
     np.testing.assert_allclose(a[:, oka], b[:, okb], rtol=0, atol=atol)
+
+
+@pytest.mark.parametrize("seed, scale", [(0, 0.1), (1, 1.0), (2, 30.0), (3, 150.0)])
+def test_par2_chain_sum_kernel_equals_numpy(seed, scale):
+    """The chain-sum model has no circle intersection to amplify the ulp of cos/sin: PAR2_ATOL at every scale."""
+    mech, q, dp = _par2_case(seed, scale)
+    a, oka = mech._chain_sum_position(q, dp, compiled=True)
+    b, okb = mech._chain_sum_position(q, dp, compiled=False)
+    assert oka.all() and okb.all() and a.shape == b.shape == (2, len(q), len(dp))
+    np.testing.assert_allclose(a, b, rtol=0, atol=PAR2_ATOL)
+    default = mech.perturbed_position("chain-sum", q, dp)[0]  # the kernel unless KINSENS_NO_NUMBA is set
+    np.testing.assert_array_equal(default, a if compiled.enabled() else b)
 
 
 def test_par2_default_follows_the_switch(monkeypatch):

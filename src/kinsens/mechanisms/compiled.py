@@ -1,8 +1,9 @@
-"""Compiled (numba) kernels of the exact forward kinematics: PAR2's circle intersection and the hexapod's closure.
+"""Compiled (numba) kernels of the exact forward kinematics: PAR2's circle intersection and chain sum, and the
+hexapod's closure.
 
 Each kernel is a per-element loop that does, element by element, the same
 floating-point operations in the same order as the numpy path it replaces
-(:meth:`kinsens.mechanisms.par2.PAR2._closed_loop_position`, and
+(:meth:`kinsens.mechanisms.par2.PAR2._closed_loop_position` and ``_chain_sum_position``, and
 :func:`kinsens.mechanisms.closure.solve_closure` with the hexapod's problem),
 so that the results are equal to the numpy path except where a library
 routine differs:
@@ -42,7 +43,7 @@ from functools import cache
 
 import numpy as np
 
-__all__ = ["available", "enabled", "hexapod_closure", "jit", "par2_closed_loop", "use_compiled"]
+__all__ = ["available", "enabled", "hexapod_closure", "jit", "par2_chain_sum", "par2_closed_loop", "use_compiled"]
 
 
 @cache
@@ -147,6 +148,63 @@ def par2_closed_loop(q1, q2, e1, e2, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd,
     with np.errstate(all="ignore"):
         _par2()(cq1, sq1, cq2, sq2, ce1, se1, ce2, se2, *rest, out, ok)
     return out, ok
+
+
+# --------------------------------------------------------------------------- #
+# PAR2: the paper's chain-sum model, exact per chain
+# --------------------------------------------------------------------------- #
+def _par2_sum_kernel(c1, s1, c2, s2, ce1, se1, ce2, se2, La, Lb, D, d, x0, z0, c0x, c0z, out):
+    # chains i = 0, 1: arrays (2, P) of cos/sin of the commanded angles, (2, n) of the offsets' and of the
+    # perturbed parameters, (2, P) of the nominal chain positions x0, z0; c0 (P,) the nominal forward position
+    P = c1.shape[1]
+    n = ce1.shape[1]
+    for p in range(P):
+        for j in range(n):
+            x = 0.0
+            z = 0.0
+            for i in range(2):
+                # cos/sin of (commanded + offset) by the angle-addition formulas
+                cp1 = c1[i, p] * ce1[i, j] - s1[i, p] * se1[i, j]
+                sp1 = s1[i, p] * ce1[i, j] + c1[i, p] * se1[i, j]
+                cp2 = c2[i, p] * ce2[i, j] - s2[i, p] * se2[i, j]
+                sp2 = s2[i, p] * ce2[i, j] + c2[i, p] * se2[i, j]
+                if i == 0:
+                    xi = ((D[i, j] + La[i, j] * cp1) - Lb[i, j] * cp2) - d[i, j]
+                else:
+                    xi = ((-D[i, j] - La[i, j] * cp1) + Lb[i, j] * cp2) + d[i, j]
+                zi = -La[i, j] * sp1 - Lb[i, j] * sp2
+                x += xi - x0[i, p]
+                z += zi - z0[i, p]
+            out[0, p, j] = x + c0x[p]
+            out[1, p, j] = z + c0z[p]
+
+
+@cache
+def _par2_sum():
+    return jit(_par2_sum_kernel)
+
+
+def par2_chain_sum(q, e1, e2, La, Lb, D, d, x0, z0, c0):
+    """The compiled PAR2 chain-sum position; arguments as prepared by ``PAR2._chain_sum_position``.
+
+    ``q`` (P, 4) the commanded angles, ``e1, e2`` (2, n) the offsets of φ1i and
+    φ2i, ``La, Lb, D, d`` (2, n) the perturbed lengths per chain, ``x0, z0``
+    (2, P) the nominal chain positions and ``c0`` (P, 2) the nominal forward
+    position. The same operations per element as the numpy path, except
+    ``cos(q + e)`` taken by angle addition (as :func:`par2_closed_loop`).
+    Returns ``out (2, P, n)``.
+    """
+    P, n = q.shape[0], e1.shape[1]
+    out = np.empty((2, P, n))
+    qa = np.ascontiguousarray(q[:, [0, 2]].T, dtype=float)  # φ1i, (2, P)
+    qb = np.ascontiguousarray(q[:, [1, 3]].T, dtype=float)  # φ2i
+    e1 = np.ascontiguousarray(e1, dtype=float)
+    e2 = np.ascontiguousarray(e2, dtype=float)
+    rest = [np.ascontiguousarray(a, dtype=float) for a in (La, Lb, D, d, x0, z0, c0[:, 0], c0[:, 1])]
+    with np.errstate(all="ignore"):
+        _par2_sum()(np.cos(qa), np.sin(qa), np.cos(qb), np.sin(qb), np.cos(e1), np.sin(e1), np.cos(e2), np.sin(e2),
+                    *rest, out)
+    return out
 
 
 # --------------------------------------------------------------------------- #

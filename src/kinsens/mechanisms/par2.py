@@ -45,7 +45,7 @@ import numpy as np
 from kinsens._validation import check_positive
 
 from .base import ErrorSource, Mechanism, SingularPoseError, UnreachableError, check_model, register
-from .compiled import par2_closed_loop, use_compiled
+from .compiled import par2_chain_sum, par2_closed_loop, use_compiled
 
 __all__ = ["PAR2"]
 
@@ -277,8 +277,20 @@ class PAR2(Mechanism):
             return self._chain_sum_position(q, dp)
         return self._closed_loop_position(q, dp)
 
-    def _chain_sum_position(self, q, dp):
-        """Paper model, exact per chain: C0 + Σ_i [C_i(p + δp_i) - C_i(p)]."""
+    def _chain_sum_position(self, q, dp, compiled=None):
+        """Paper model, exact per chain: C0 + Σ_i [C_i(p + δp_i) - C_i(p)].
+
+        ``compiled``: use the numba kernel (:func:`kinsens.mechanisms.compiled.par2_chain_sum`, the same
+        operations per element but cos/sin of (commanded + offset) by angle addition); None = when
+        :func:`kinsens.mechanisms.compiled.enabled`.
+        """
+        if use_compiled(compiled):
+            nom = [self._chain_position(i, *self._chain[i], q[:, 2 * i], q[:, 2 * i + 1]) for i in (0, 1)]
+            par = [[c + dp[:, 6 * i + j] for i, c in enumerate(col)] for j, col in
+                   enumerate(zip(*self._chain))]  # La, Lb, D, d: (2, n) each
+            out = par2_chain_sum(q, dp[:, [_P1, 6 + _P1]].T, dp[:, [_P2, 6 + _P2]].T, *par,
+                                 [nom[0][0], nom[1][0]], [nom[0][1], nom[1][1]], self.forward(q))
+            return out, np.ones(out.shape[1:], dtype=bool)
         x = np.zeros((q.shape[0], dp.shape[0]))
         z = np.zeros_like(x)
         for i in (0, 1):
