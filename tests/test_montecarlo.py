@@ -229,3 +229,21 @@ def test_balanced_chunks_multiple_of_workers():
         assert balanced_chunk_poses(P, rows, 1) == math.ceil(P / math.ceil(P / bound))
     assert balanced_chunk_poses(1, 10**9, 4) == 1
     assert balanced_chunk_poses(105, 57760, 2) == 18  # the flagship: 6 chunks (18 x 5, 15), 3 per worker
+
+
+def test_warm_up_starts_the_workers_the_monte_carlo_then_uses(par2):
+    """start_workers' tasks run in the reusable loky executor that the chunk tasks then reach (same pids)."""
+    import os
+
+    from joblib import Parallel, delayed, parallel_config
+
+    from kinsens.montecarlo.workers import start_workers
+
+    cfg = MCConfig(samples=32, n_jobs=2, backend="loky")
+    q = par2.inverse(np.array([[0.0, 560.0]]))
+    pids = start_workers(par2, ("closed-loop", "chain-sum"), q, cfg).wait()
+    assert len(set(pids)) == 2 and os.getpid() not in pids  # one task per worker
+    with parallel_config(backend="loky", n_jobs=2):
+        later = set(Parallel()(delayed(os.getpid)() for _ in range(8)))
+    assert later <= set(pids)
+    assert start_workers(par2, ("closed-loop",), q, MCConfig(samples=32, n_jobs=1)).wait() == []

@@ -41,6 +41,7 @@ from kinsens.montecarlo import (
 )
 from kinsens.mechanisms import Mechanism
 from kinsens.montecarlo.checkpoint import Checkpoint, study_key
+from kinsens.montecarlo.workers import Warmup
 from kinsens.output import MIN_FREE_BYTES, REPORT_MARKER, OutputFolder, versions
 from kinsens import __version__
 from kinsens._validation import API_ORIGIN
@@ -759,6 +760,11 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
     with _Stage(timings, "prepare", log):
         ctx = prepare(spec)
     ctx.t0, ctx.mc_config, ctx.quick, ctx.timings = t0, cfg, quick, timings
+    warm = Warmup()
+    if spec.methods and not light:  # the workers import and load their kernels while the parent goes on
+        from kinsens.montecarlo.workers import start_workers
+
+        warm = start_workers(ctx.mechanism, spec.models, ctx.workspace.q, cfg)
     if spec.methods:
         ctx.mc_design_samples = min(spec.mc_samples, 512) if quick else spec.mc_samples
     with _Stage(timings, "deterministic", log, "the paper's indices"):
@@ -773,6 +779,7 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
         _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
     if spec.methods:
         with _Stage(timings, "monte_carlo", log, ", ".join(spec.methods)):
+            warm.wait()
             client = _dask_client(scheduler or spec.scheduler) if cfg.backend == "dask" else None
             try:
                 _monte_carlo(ctx, cfg, checkpoint)
