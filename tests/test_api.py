@@ -137,6 +137,19 @@ def test_a_monte_carlo_worker_loads_no_heavy_module(tmp_path):
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
 
 
+def test_a_parent_whose_monte_carlo_runs_in_workers_never_loads_numba(tmp_path):
+    """The precision design runs on the numpy paths (compiled.numpy_paths): ~0.8 s of numba loading saved."""
+    from kinsens.mechanisms import compiled
+
+    if not compiled.enabled():
+        pytest.skip("numba absent or disabled: nothing to load")
+    (tmp_path / "s.toml").write_text(MC_STUDY)
+    code = (f"import sys, kinsens; r = kinsens.load_study({str(tmp_path / 's.toml')!r}).run(n_jobs=2); "
+            "assert 'gsa' in r.frames; print('numba' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip() == "False", r.stdout + r.stderr
+
+
 def test_z_quantile_is_scipy_norm_ppf():
     from scipy.stats import norm
 

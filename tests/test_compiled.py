@@ -71,6 +71,16 @@ def test_par2_chain_sum_kernel_equals_numpy(seed, scale):
     np.testing.assert_array_equal(default, a if compiled.enabled() else b)
 
 
+def test_numpy_paths_context_selects_numpy_and_restores():
+    mech, q, dp = _par2_case(5, 0.1)
+    before = compiled.enabled()
+    with compiled.numpy_paths():
+        assert not compiled.enabled()
+        got = mech.perturbed_position("closed-loop", q, dp)[0]
+    assert compiled.enabled() == before
+    np.testing.assert_array_equal(got, mech._closed_loop_position(q, dp, compiled=False)[0])
+
+
 def test_par2_default_follows_the_switch(monkeypatch):
     mech, q, dp = _par2_case(4, 0.1)
     ref = mech._closed_loop_position(q, dp, compiled=False)[0]

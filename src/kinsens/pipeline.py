@@ -776,7 +776,10 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
         with _Stage(timings, "calibration", log):
             _calibration(ctx, spec.calibration)
     with _Stage(timings, "design", log, "precision design"):
-        _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
+        from kinsens.mechanisms.compiled import numpy_paths
+
+        with numpy_paths():  # a few 10^5 evaluations in this process: not worth loading numba here
+            _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
     if spec.methods:
         with _Stage(timings, "monte_carlo", log, ", ".join(spec.methods)):
             warm.wait()

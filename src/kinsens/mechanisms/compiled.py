@@ -37,13 +37,15 @@ is writable at all they compile uncached in every process (see
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 import os
 from functools import cache
 
 import numpy as np
 
-__all__ = ["available", "enabled", "hexapod_closure", "jit", "par2_chain_sum", "par2_closed_loop", "use_compiled"]
+__all__ = ["available", "enabled", "numpy_paths", "hexapod_closure", "jit", "par2_chain_sum", "par2_closed_loop", "use_compiled"]
 
 
 @cache
@@ -56,10 +58,33 @@ def available() -> bool:
     return True
 
 
+_NUMPY_ONLY = contextvars.ContextVar("kinsens_numpy_only", default=False)
+
+
 def enabled() -> bool:
-    """Whether the compiled kernels are used: numba available and ``KINSENS_NO_NUMBA`` not set."""
+    """Whether the compiled kernels are used: numba available, ``KINSENS_NO_NUMBA`` not set, and not inside
+    :func:`numpy_paths`."""
+    if _NUMPY_ONLY.get():
+        return False
     flag = os.environ.get("KINSENS_NO_NUMBA", "").strip().lower()
     return flag in ("", "0", "false", "no") and available()
+
+
+@contextlib.contextmanager
+def numpy_paths():
+    """Within this context (this thread), ``compiled=None`` selects the numpy paths.
+
+    For work too small to repay loading numba into a process: importing numba
+    and loading a cached kernel cost ~0.8 s per process, the numpy path of
+    PAR2 evaluates ~1e7 machines per second. The pipeline runs the precision
+    design (a few 10^5 evaluations, always in the parent process) this way, so
+    a parent whose Monte-Carlo runs in workers never loads numba.
+    """
+    token = _NUMPY_ONLY.set(True)
+    try:
+        yield
+    finally:
+        _NUMPY_ONLY.reset(token)
 
 
 def use_compiled(compiled) -> bool:
