@@ -545,3 +545,20 @@ def test_study_verdict_rules_per_method():
     # across all sources, Sobol keeps the two angular sources (97.4 % of the total) and refutes Lb1
     assert v.loc["sobol_ST", "confirmed"] == "phi21" and v.loc["sobol_ST", "refuted"] == "Lb1"
     assert v.loc["sobol_ST", "added"] == "phi11" and v.loc["sobol_ST", "status"] == "partial"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_rank_correlation_equals_scipy(seed):
+    """Kendall tau-b and Spearman rho against scipy.stats, with ties (rounded draws), NaNs and a reversal."""
+    from kinsens.compare.ranking import rank_correlation
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 40))
+    x = np.round(rng.normal(size=n), 1 if seed % 2 else 6)
+    y = np.round(x * rng.choice([-1.0, 1.0]) + rng.normal(scale=0.5, size=n), 1)
+    x[rng.integers(0, n)] = np.nan
+    ok = ~np.isnan(x) & ~np.isnan(y)
+    tau, rho = rank_correlation(x, y)
+    assert tau == pytest.approx(stats.kendalltau(x[ok], y[ok]).statistic, rel=1e-14, abs=1e-15)
+    assert rho == pytest.approx(stats.spearmanr(x[ok], y[ok]).statistic, rel=1e-14, abs=1e-15)
+    assert np.isnan(rank_correlation(np.ones(5), np.arange(5.0))).all()

@@ -53,13 +53,11 @@ Recomputation
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping, Sequence
 from itertools import combinations
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from kinsens._validation import check_int
 from kinsens._validation import where as _where
@@ -425,17 +423,40 @@ def topk_jaccard(ranked_a: pd.DataFrame, ranked_b: pd.DataFrame, k: int) -> floa
     return jaccard(_top_set(a, k), _top_set(b, k))
 
 
+def _average_ranks(a: np.ndarray) -> np.ndarray:
+    """``scipy.stats.rankdata(a, method="average")``, the same operations."""
+    order = np.argsort(a, kind="mergesort")
+    inv = np.empty(a.size, dtype=np.intp)
+    inv[order] = np.arange(a.size, dtype=np.intp)
+    s = a[order]
+    obs = np.r_[True, s[1:] != s[:-1]]
+    dense = obs.cumsum()[inv]
+    count = np.r_[np.nonzero(obs)[0], len(obs)]
+    return 0.5 * (count[dense] + count[dense - 1] + 1)
+
+
 def rank_correlation(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Kendall tau-b and Spearman rho, NaN (silently) if undefined."""
+    """Kendall tau-b and Spearman rho, NaN (silently) if undefined.
+
+    Equal to ``scipy.stats.kendalltau(x, y)`` and ``scipy.stats.spearmanr(x,
+    y)`` (tested): tau-b from the same integer pair counts and the same final
+    division, rho as the correlation of the average ranks; counted over all
+    pairs directly (the rankings have a few dozen sources), ~100× faster than
+    the scipy calls, which the agreement table makes hundreds of times.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
     ok = ~np.isnan(x) & ~np.isnan(y)
     x, y = x[ok], y[ok]
     if x.size < 2 or np.ptp(x) == 0 or np.ptp(y) == 0:
         return float("nan"), float("nan")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", stats.ConstantInputWarning)
-        warnings.simplefilter("ignore", RuntimeWarning)
-        tau = float(stats.kendalltau(x, y).statistic)
-        rho = float(stats.spearmanr(x, y).statistic)
+    i, j = np.triu_indices(x.size, 1)
+    sx, sy = np.sign(x[i] - x[j]), np.sign(y[i] - y[j])
+    tot = int(i.size)
+    xtie, ytie = int((sx == 0).sum()), int((sy == 0).sum())
+    con_minus_dis = int((sx * sy).sum())
+    tau = float(np.minimum(1.0, max(-1.0, con_minus_dis / np.sqrt(tot - xtie) / np.sqrt(tot - ytie))))
+    rho = float(np.corrcoef(np.column_stack([_average_ranks(x), _average_ranks(y)]), rowvar=False)[1, 0])
     return tau, rho
 
 
