@@ -90,27 +90,43 @@ class MCResult:
         return self.aggregated
 
     def poses_frame(self) -> pd.DataFrame:
-        """gsa_poses.csv rows: pose, <coords>_mm, model, method, output, source, index, value, conf."""
-        rows = []
+        """gsa_poses.csv rows: pose, <coords>_mm, model, method, output, source, index, value, conf.
+
+        Row order: per (method, index), per pose, per output, per source (built by array indexing).
+        """
         pp = self.per_pose
         pts = np.asarray(self.points) * np.array([f for _, f in self.task_columns])
+        labels = np.asarray(self.labels, dtype=object)
+        outputs = np.asarray(self.outputs, dtype=object)
+        sources = np.asarray(self.sources, dtype=object)
+        P, S = len(labels), len(sources)
+        blocks = []
         for (method, index), key in INDEX_KEYS.items():
-            if f"{key}" not in pp:
+            if key not in pp:
                 continue
             val = pp[key]
             conf = pp.get(f"{key}_conf")
-            for p, lab in enumerate(self.labels):
-                for k, out in enumerate(self.outputs):
-                    if index in ("S1", "ST") and method == "linear" and out in self.norms:
-                        continue
-                    if k >= val.shape[1]:
-                        continue
-                    for j, src in enumerate(self.sources):
-                        rows.append((lab, *pts[p], self.model, method, out, src, index, val[p, k, j],
-                                     np.nan if conf is None else conf[p, k, j]))
-        cols = ["pose", *[c for c, _ in self.task_columns], "model", "method", "output", "source", "index", "value",
-                "conf"]
-        return pd.DataFrame(rows, columns=cols)
+            ks = [k for k, out in enumerate(self.outputs) if k < val.shape[1]
+                  and not (index in ("S1", "ST") and method == "linear" and out in self.norms)]
+            if not ks or not P:
+                continue
+            n = P * len(ks) * S
+            p_i = np.repeat(np.arange(P), len(ks) * S)
+            blocks.append({
+                "p": p_i, "k": np.tile(np.repeat(ks, S), P), "j": np.tile(np.arange(S), P * len(ks)),
+                "method": np.full(n, method, dtype=object), "index": np.full(n, index, dtype=object),
+                "value": val[:, ks, :].reshape(-1).astype(float),
+                "conf": np.full(n, np.nan) if conf is None else conf[:, ks, :].reshape(-1).astype(float)})
+        cat = {c: np.concatenate([b[c] for b in blocks]) if blocks else np.empty(0, dtype=object if c in
+               ("method", "index") else (float if c in ("value", "conf") else np.intp))
+               for c in ("p", "k", "j", "method", "index", "value", "conf")}
+        data = {"pose": labels[cat["p"]] if P else np.empty(0, dtype=object)}
+        for c, (name, _) in enumerate(self.task_columns):
+            data[name] = pts[cat["p"], c] if P else np.empty(0)
+        data.update({"model": np.full(cat["p"].size, self.model, dtype=object), "method": cat["method"],
+                     "output": outputs[cat["k"]], "source": sources[cat["j"]], "index": cat["index"],
+                     "value": cat["value"], "conf": cat["conf"]})
+        return pd.DataFrame(data)
 
     def errors_frame(self) -> pd.DataFrame:
         """errors.csv rows: one per pose."""
