@@ -562,3 +562,13 @@ def test_rank_correlation_equals_scipy(seed):
     assert tau == pytest.approx(stats.kendalltau(x[ok], y[ok]).statistic, rel=1e-14, abs=1e-15)
     assert rho == pytest.approx(stats.spearmanr(x[ok], y[ok]).statistic, rel=1e-14, abs=1e-15)
     assert np.isnan(rank_correlation(np.ones(5), np.arange(5.0))).all()
+
+
+def test_rows_of_tolerance_ties_follow_names_not_the_last_bits():
+    """Scores tied within the tolerance keep their row order (by name) whichever is larger in the last bits,
+    as happens when the same study runs on another CPU's SIMD path."""
+    for eps in (1e-15, -1e-15):
+        f = frame([0.3, 0.1, 0.3 * (1 + eps), 0.05], sources=["Lb1", "D1", "La1", "d1"])
+        out = rank_scores(f)
+        assert list(out["source"]) == ["La1", "Lb1", "D1", "d1"]
+        assert list(out["rank"]) == [1, 1, 3, 4] and out["tied"].tolist() == [True, True, False, False]

@@ -267,6 +267,9 @@ def _rank_arrays(score: np.ndarray, conf: np.ndarray, names=None) -> dict[str, n
     maybe_above = fin_j & ((hi[None, :] + tol >= lo[:, None]) | same_tie)
     rank_best = np.where(finite, 1 + surely_above.sum(axis=1), rank)
     rank_worst = np.where(finite, 1 + maybe_above.sum(axis=1), rank)
+    # rows by rank, tie mates by name: scores tied within tol but not bit-equal (e.g. computed on another
+    # CPU's SIMD path) must not reorder the rows
+    order = order[np.lexsort((keys[order], rank[order]))]
     order_all = np.concatenate([order, nan_idx[np.argsort(keys[nan_idx], kind="stable")]])
     return {"rank": rank, "rank_avg": rank_avg, "tied": tied, "resolved": resolved,
             "overlap": ov, "tol": tol, "tie_id": tie_id, "order": order_all,
