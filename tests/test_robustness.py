@@ -46,6 +46,14 @@ def test_robustness_key_errors(table, match):
         parse_study(FLAGSHIP + f"\n[robustness]\n{table}\n", "x.toml")
 
 
+def test_a_range_over_a_default_parameter_says_how_to_vary_it():
+    text = FLAGSHIP.replace("La = 400.0", "") + "\n[robustness]\nranges = {La = [380.0, 420.0]}\n"
+    assert "La = 400.0" not in text
+    with pytest.raises(StudyError, match=r"Allowed: Lb, D, d\. La is a parameter of mechanism 'par2' that the table "
+                                         r"leaves at its default: add 'La = 400' to \[mechanism\] to vary it\."):
+        parse_study(text, "x.toml")
+
+
 def test_robustness_needs_sobol_and_the_papers_setting_for_fig14():
     with pytest.raises(StudyError, match=r"\[robustness\] needs 'sobol' in \[analysis\] methods"):
         parse_study(FLAGSHIP.replace('methods = ["sobol", "morris"]', 'methods = ["morris"]')

@@ -757,6 +757,15 @@ def allocation_arrays(al: dict, names) -> dict:
             for key in ALLOCATION_SOURCE_KEYS}
 
 
+def _numeric_default(kind: str, key: str):
+    """The numeric default of parameter ``key`` of mechanism ``kind``, or None (no such parameter, no number)."""
+    cls = MECHANISMS.get(kind)
+    p = inspect.signature(cls).parameters.get(key) if cls is not None else None
+    if p is None or not _finite_real(p.default):
+        return None
+    return float(p.default)
+
+
 def _robustness(ro: _Section, table: dict, kind: str, methods, models) -> dict:
     """The [robustness] table (docs/robustness.md): which geometries, how many, at which N."""
     geometric = [k for k, v in table.items() if k != "type" and _finite_real(v)]
@@ -773,8 +782,11 @@ def _robustness(ro: _Section, table: dict, kind: str, methods, models) -> dict:
                      "instead.")
     for key, v in ranges.items():
         if key not in geometric:
+            default = _numeric_default(kind, key)
+            hint = (f" {key} is a parameter of mechanism '{kind}' that the table leaves at its default: add "
+                    f"'{key} = {default:g}' to [mechanism] to vary it." if default is not None else "")
             raise ro.err("ranges", f"names {key!r}, which is not a number of the [mechanism] table. Allowed: "
-                         f"{', '.join(geometric) or 'none (the table gives no number)'}.")
+                         f"{', '.join(geometric) or 'none (the table gives no number)'}.{hint}")
         ok, what = _pair(v)
         if not ok:
             raise ro.err("ranges", f"gives {key} = {_show(v)}; it must be {what}.")
