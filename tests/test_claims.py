@@ -90,3 +90,11 @@ def test_claim_ids_are_documented(claim):
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "outputs.md").read_text()
     assert f"`{claim.id}`" in doc
+
+
+def test_quantity_names_the_unit_of_the_measured_values():
+    q = dict(zip(check_claims(_indices(PAPER))["claim"], check_claims(_indices(PAPER))["quantity"]))
+    assert q["fig6-x-cancel"] == "G_x of the linear sources [mm/mm]"
+    assert q["fig7-x-cancel"] == "G_x of the angular sources [mm/rad]"
+    assert q["fig8-x-offsets-largest"] == "VG_x of the linear sources [(mm/mm)²]"
+    assert q["fig9-x-phi2-largest"] == "VG_x of the angular sources [(mm/rad)²]"

@@ -141,6 +141,12 @@ def _check(claim: Claim, sub: pd.DataFrame) -> tuple[str, str, str]:
     return measured, holds, reason
 
 
+def _unit(claim: Claim) -> str:
+    """Unit of the claim's values: G in mm per source unit (PAR2's outputs are positions), VG its square."""
+    g = "mm/mm" if claim.group == "linear" else "mm/rad"
+    return g if claim.quantity == "G" else f"({g})²"
+
+
 def check_claims(indices: pd.DataFrame) -> pd.DataFrame:
     """claims.csv: every claim of :data:`CLAIMS` on every model of ``indices`` (indices.csv), in the paper's order."""
     rows = []
@@ -148,6 +154,7 @@ def check_claims(indices: pd.DataFrame) -> pd.DataFrame:
         for model in dict.fromkeys(indices["model"]):
             measured, holds, reason = _check(claim, indices[indices["model"] == model])
             rows.append({"claim": claim.id, "figure": claim.figure, "statement": claim.statement, "model": model,
-                         "quantity": f"{claim.quantity}_{claim.direction} of the {claim.group} sources",
+                         "quantity": f"{claim.quantity}_{claim.direction} of the {claim.group} sources "
+                                     f"[{_unit(claim)}]",
                          "measured": measured, "holds": holds, "reason": reason})
     return pd.DataFrame(rows, columns=COLUMNS)
