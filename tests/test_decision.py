@@ -53,6 +53,21 @@ def test_decision_answers_from_the_frames():
     assert "resolved by the bootstrap intervals" in text
 
 
+def test_decision_explains_why_g_confirms_what_sobol_refutes():
+    """G_z (chain-sum) confirms Lb1, Lb2 as the leaders of the linear group; Sobol ST (closed loop) refutes them:
+    the answer names the two rules and the refuted sources' share (phi21, phi22 are explained by their zero
+    columns instead)."""
+    f = _frames(ST, G)
+    text = " ".join(decision_sentences(f, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10))
+    share = f["vital_sets"].query("model == 'closed-loop' and source == 'Lb1'")["share"].iloc[0]
+    assert "The two verdicts use different rules: the paper's G ranks the sources within each unit group" in text
+    assert f"so Lb1 and Lb2 can lead their group" in text and f"hold {100 * share:.2g} % each" in text
+    # when the Monte-Carlo verdict confirms what G confirms, nothing needs explaining
+    st = [0.002, 0.40, 0.01, 0.09, 0.002, 0.40, 0.01, 0.09]
+    assert "different rules" not in " ".join(decision_sentences(_frames(st, G), ["chain-sum", "closed-loop"],
+                                                                 CLAIMED, reduce_factor=10))
+
+
 def test_decision_follows_the_numbers():
     # another machine: the claimed sources dominate -> the claim survives, numbers change with the frames
     st = [0.002, 0.40, 0.01, 0.09, 0.002, 0.40, 0.01, 0.09]

@@ -234,6 +234,34 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
     return out
 
 
+def _rules_differ(frames: dict, verdict: pd.DataFrame, model: str, ref: str, claimed, refuted) -> str:
+    """Why the paper's index confirms claimed sources that the Monte-Carlo verdict refutes (two vital-set
+    rules), naming those sources and their share of the reference score; '' where nothing needs explaining."""
+    if str(ref).startswith(("G_", "VG_")):
+        return ""
+    by_g = set()
+    for m in PAPER_METHODS:
+        for mod in dict.fromkeys(verdict["model"]):
+            r = _row(verdict, mod, m)
+            if r is not None:
+                by_g |= set(_names(r["confirmed"]))
+    zero = set(_zero_sources(frames.get("indices"), model))
+    both = [c for c in claimed if c in by_g and c in refuted and c not in zero]
+    vs = frames.get("vital_sets")
+    if not both or vs is None:
+        return ""
+    rows = vs[(vs["model"] == model) & (vs["method"] == ref)].set_index("source")
+    shares = [float(rows.loc[c, "share"]) for c in both if c in rows.index]
+    if len(shares) != len(both):
+        return ""
+    each = (f"{100 * shares[0]:.2g} % each" if np.allclose(shares, shares[0], rtol=0.05)
+            else ", ".join(f"{c} {100 * v:.2g} %" for c, v in zip(both, shares)))
+    return (f". The two verdicts use different rules: the paper's G ranks the sources within each unit group "
+            f"(errors in mm and in rad share no scale), so {_list(both)} can lead their group; the "
+            f"{METHOD_WORDS.get(ref, ref)} compares every source on one scale, its share of the error variance at "
+            f"the study's tolerances, where {_list(both)} hold {each} (vital_sets.csv)")
+
+
 def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, spec_mm: float | None = None,
                        reduced_run: bool = False, samples: int | None = None,
                        mc_design_samples: int | None = None, spec_arcsec: float | None = None) -> list[str]:
@@ -335,6 +363,7 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
             s += (f", whereas on the paper's {PAPER_MODEL} model the paper's index {m0} confirms "
                   f"{int(r0['n_confirmed'])} of {int(r0['k'])}"
                   + "".join(f" ({m}: {int(r['n_confirmed'])} of {int(r['k'])})" for m, r in rest))
+        s += _rules_differ(frames, verdict, model, ref, claimed, ref_)
         out.append(s + ".")
 
     # 4. the deterministic figure is sign-dependent
