@@ -116,13 +116,19 @@ GLOSSARY = {
     "G, VG, ‖G‖ (G_norm)": "The paper's indices: workspace mean (G) and variance (VG) of the sensitivity index SI of "
                            "a source (eq. 23–24); ‖G‖ is the norm over the directions. Tolerance-free; mm/mm for "
                            "linear and mm/rad for angular sources.",
+    "G_x, G_z, G_<direction>": "G of one output direction (the x or z error component, for example); the paper "
+                               "ranks its vital sources by G_z. Signed: a source moving the end-effector one way at "
+                               "some poses and the other way at others averages towards zero.",
     "unit group": "The sources sharing a unit (linear: mm, angular: rad). G and VG are only comparable within a unit "
-                  "group.",
+                  "group. 'Linear sources' always means this group (lengths); the first-order model is called the "
+                  "linearised model.",
     "Sobol S1 / ST": "Variance-based indices of the exact error: S1 is the share of the error variance a source "
                      "explains alone, ST (total) adds every interaction it takes part in. S1 values sum to at most "
                      "1; ST values sum to 1 or more, so ST is not a share.",
     "joint output (Gamboa)": "The multivariate Sobol index over the error components and the workspace poses together "
-                             "(Gamboa et al.): the variance shares of the whole error vector field.",
+                             "(Gamboa et al.): the variance shares of the whole error vector field. Named by its "
+                             "components: 'xz' for PAR2's planar position, 'xyz' for a spatial position (the target "
+                             "of a position group), 'rot' for an orientation.",
     "SI (sensitivity index)": "The paper's dimensionless index of a source at one pose: how far the end-effector "
                               "moves per unit error of that source (the source's Jacobian column), in mm/mm or "
                               "mm/rad. G and VG average it over the workspace.",
@@ -133,7 +139,7 @@ GLOSSARY = {
                                 "to the resolution it allows (two significant digits of the half-width).",
     "eFAST, delta": "eFAST: Fourier estimate of the total index. Delta: a moment-independent index (how much the "
                     "whole error distribution changes when the source is known).",
-    "linear contribution": "J²σ² / ΣJ²σ²: the variance share of a source in the linearised model.",
+    "linear contribution": "J²σ² / ΣJ²σ²: the variance share of a source in the linearised (first-order) model.",
     "Kendall τ (tau-b)": "Rank correlation of two rankings, tie-corrected: 1 = same order, −1 = reversed.",
     "top-k Jaccard": "|A ∩ B| / |A ∪ B| of the top-k sets of two rankings.",
     "tied": "Scores equal within one part per million of the largest score of the ranking; tied sources share "
