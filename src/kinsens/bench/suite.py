@@ -1722,7 +1722,7 @@ def _notes_sobol(c, t, notes, stall, blas_txt):
     k_tot = so["figures"]["kinsens_total"]
     if stall > 2 or k_tot["max"] > 3 * k_tot["min"] or not t["vs_salib@sobol"]["met"]:
         notes["sobol"].append(
-            ("**Target missed** " + f"({_value_text(t['vs_salib@sobol'])} < 20×). " if not t["vs_salib@sobol"]["met"]
+            ("**Target missed** " + f"({_value_text(t['vs_salib@sobol'])}, target {_target_text(t['vs_salib@sobol'])}). " if not t["vs_salib@sobol"]["met"]
              else "") +
             f"kinsens' bootstrap is one BLAS gemm per output (inside `saltelli_indices`' own time in the profile), "
             f"run here in the benchmark process with multi-threaded OpenBLAS, which waits for CPUs when other "
@@ -1751,11 +1751,11 @@ def _notes_study(report, c, t, notes):
     if not t["vs_salib@study"]["met"]:
         split = ", ".join(f"{k.strip('_')} {_g(v)} s" for k, v in stages.items())
         notes["study"].append(
-            f"**Target missed** ({_value_text(t['vs_salib@study'])} < 20×). Where the study's time goes "
+            f"**Target missed** ({_value_text(t['vs_salib@study'])}, target {_target_text(t['vs_salib@study'])}). Where the study's time goes "
             f"(stage wall times, medians): {split}; the baseline does only the Sobol Monte-Carlo job, without "
             f"the deterministic indices, the Monte-Carlo design review, Morris, the convergence study and the "
-            f"figures. " + ("In the quick suite (N = 256) these fixed costs dominate; the target is meant for "
-                            "the full N." if report["settings"]["quick"] else "")
+            f"figures. " + (f"In the quick suite (N = {se['samples']}) these fixed costs dominate; the target is meant "
+                            "for the full N." if report["settings"]["quick"] else "")
             + (" In the profile, `time.sleep` is the parent waiting for its loky workers (the Monte-Carlo "
                "stage); the rest of the parent's time is mostly matplotlib (write_outputs draws the figures)."
                if "profile" in st else ""))
@@ -1870,7 +1870,7 @@ def _notes_new(report, c, t, notes):
         if not t["vs_fsolve@hexapod_fk"]["met"]:
             kf = hx["figures"]["kinsens_fk"]
             notes["hexapod_fk"].append(
-                f"**Target missed** ({_value_text(t['vs_fsolve@hexapod_fk'])} < 200×). Best of repeats "
+                f"**Target missed** ({_value_text(t['vs_fsolve@hexapod_fk'])}, target {_target_text(t['vs_fsolve@hexapod_fk'])}). Best of repeats "
                 f"{_g(hx['ratios']['vs_fsolve_best_of_repeats'])}×; kinsens' repeats range over "
                 f"{_g(kf['min'])} – {_g(kf['max'])} evaluations/s (machine load, see the probes)."
                 + (" In the quick suite the batch is small and the solver's per-block overheads weigh more."
