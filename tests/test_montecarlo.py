@@ -229,3 +229,81 @@ def test_balanced_chunks_multiple_of_workers():
         assert balanced_chunk_poses(P, rows, 1) == math.ceil(P / math.ceil(P / bound))
     assert balanced_chunk_poses(1, 10**9, 4) == 1
     assert balanced_chunk_poses(105, 57760, 2) == 18  # the flagship: 6 chunks (18 x 5, 15), 3 per worker
+
+
+def _draw_in_this_process(recipe):
+    from kinsens.montecarlo.designs import _cached_design, design_arrays
+
+    first = design_arrays(recipe)
+    misses = _cached_design.cache_info().misses
+    again = design_arrays(recipe)  # a second chunk of the same study: no new draw, the same arrays
+    return first, again is first and _cached_design.cache_info().misses == misses
+
+
+@pytest.mark.parametrize("second_order", [False, True])
+def test_design_rebuilt_in_a_worker_is_the_parents_bit_for_bit(second_order):
+    """A task carries the recipe; the worker's draw equals the parent's arrays exactly (and SALib's samplers)."""
+    import pickle
+
+    from joblib import Parallel, delayed
+    from SALib.sample import fast_sampler, latin
+    from SALib.sample import morris as morris_sampler
+    from SALib.sample import sobol as salib_sobol
+
+    from kinsens.montecarlo.designs import Design, sample_methods
+    from kinsens.mechanisms import PAR2
+    from kinsens.seeds import seed_int, study_seeds
+
+    m = PAR2()
+    tol = tolerance_set(m.sources, linear=0.1, angular=0.1, distribution="normal",
+                        overrides={"phi21": 0.0, "La1": 0.3})
+    cfg = MCConfig(samples=64, trajectories=6, second_order=second_order)
+    seeds = study_seeds(2024)
+    methods = ["sobol", "morris", "efast", "delta"]
+    design = sample_methods(methods, tol, cfg, seeds)
+    blob = pickle.dumps(design)
+    assert isinstance(design, Design) and len(blob) < 8000  # the recipe, not the arrays
+    parent = {k: np.array(v) for k, v in design.items()}
+    assert len(pickle.dumps(design)) == len(blob)  # drawing does not make it heavier
+    # the former sample_methods: SALib's samplers, drawn in the parent
+    prob = tol.salib_problem()
+    box = {"num_vars": prob["num_vars"], "names": prob["names"], "bounds": [[-a, a] for a in tol.t[tol.active]]}
+    ref = {"sobol": salib_sobol.sample(prob, 64, calc_second_order=second_order, scramble=True,
+                                       seed=seed_int(seeds["sobol"])),
+           "morris": morris_sampler.sample(box, 6, num_levels=cfg.morris_levels, seed=seed_int(seeds["morris"])),
+           "efast": fast_sampler.sample(prob, 65, M=4, seed=seed_int(seeds["efast"])),
+           "delta": latin.sample(prob, 64, seed=seed_int(seeds["delta"]))}
+    for k in methods:
+        assert parent[k].shape == (design.n_rows(k), len(m.sources))
+        assert not parent[k][:, ~tol.active].any()  # fixed sources: zero columns
+        assert parent[k][:, tol.active].tobytes() == np.asarray(ref[k], float).tobytes(), k
+    stats = Design(design.recipe.only(["morris"], _stats=seeds["stats"]))
+    assert stats.n_rows("_stats") == 64
+    assert stats["_stats"].tobytes() == tol.sample(64, np.random.default_rng(seeds["stats"])).tobytes()
+    # in two loky workers (fresh processes): the same bytes, drawn once per process
+    out = Parallel(n_jobs=2, backend="loky")(delayed(_draw_in_this_process)(design.recipe) for _ in range(2))
+    for arrays, cached in out:
+        assert cached and set(arrays) == set(methods)
+        for k in methods:
+            assert arrays[k].dtype == parent[k].dtype and arrays[k].tobytes() == parent[k].tobytes(), k
+    with pytest.raises(ValueError):
+        design["sobol"][0, 0] = 1.0  # the cached arrays are shared by every chunk: read-only
+    with pytest.raises(TypeError):
+        design["extra"] = parent["sobol"]
+
+
+def test_recipe_tasks_equal_pre_drawn_arrays(par2_small):
+    """The tasks carrying the recipe and the tasks carrying the parent's arrays give the same bits."""
+    from kinsens.montecarlo.designs import sample_methods
+    from kinsens.seeds import study_seeds
+
+    m, ws = par2_small
+    tol = tolerance_set(m.sources, linear=0.1, angular=0.1)
+    cfg = MCConfig(samples=128, bootstrap=20, spec_mm=0.5, n_jobs=2, chunk_poses=4)
+    X = sample_methods(["sobol", "morris"], tol, cfg, study_seeds(5))
+    runs = [run_monte_carlo(m, "closed-loop", ws.q, tol, ["sobol", "morris"], cfg, 5, labels=ws.labels,
+                            points=ws.points, samples=s) for s in (None, X, {k: np.array(v) for k, v in X.items()})]
+    for r in runs[1:]:
+        assert r.n_rows == runs[0].n_rows == {"sobol": 128 * 14, "morris": cfg.trajectories * 13}
+        for a, b in zip(_frames(runs[0]), _frames(r)):
+            pd.testing.assert_frame_equal(a, b, check_exact=True)

@@ -323,7 +323,7 @@ def test_chunk_task_morris_equals_salib_loop():
     tol = tolerance_set(mech.sources, linear=0.1, angular=0.0, overrides={"s2": 0.2})
     cfg = MCConfig(samples=64, bootstrap=40, trajectories=12, n_jobs=1, convergence=False)
     seeds = study_seeds(77)
-    X = sample_methods(["morris"], tol, cfg, seeds)
+    X = dict(sample_methods(["morris"], tol, cfg, seeds))  # a read-only Design: its arrays in a dict
     X["_stats"] = tol.sample(cfg.samples, np.random.default_rng(seeds["stats"]))
     active = tol.active
     D = int(active.sum())

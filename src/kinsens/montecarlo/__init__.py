@@ -1,7 +1,7 @@
 """Monte-Carlo tolerance validation through the exact kinematics (docs/theory.md, "Monte-Carlo").
 
-``designs`` draws the samples once in the parent, ``kernel`` evaluates a chunk
-of poses in a worker, ``driver`` streams the chunks through joblib, and
+``designs`` describes the samples by a recipe that every process draws once
+(bit-identical), ``kernel`` evaluates a chunk of poses in a worker, ``driver`` streams the chunks through joblib, and
 ``result`` holds the per-pose indices and their workspace aggregation.
 """
 

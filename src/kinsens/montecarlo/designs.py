@@ -1,15 +1,26 @@
-"""Monte-Carlo designs: which methods run where, their settings, and the samples drawn once in the parent."""
+"""Monte-Carlo designs: which methods run where, their settings, and the samples of a study.
+
+A study's samples are described by a :class:`DesignRecipe` (the tolerances,
+the sizes and the seed of every method): a few kB that the chunk tasks carry
+instead of the sample matrices, from which each process draws the matrices
+itself, once (:func:`design_arrays`, cached per process), bit-identical to a
+draw in the parent.
+"""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from kinsens._validation import check_int, check_power_of_two
-from kinsens.seeds import seed_int
+from kinsens.seeds import as_seed_sequence, seed_int
 
-__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'grouped_saltelli', 'saltelli_sample', 'sample_methods']
+__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'Design', 'DesignRecipe', 'ResampleRecipe',
+           'design_arrays', 'grouped_saltelli', 'resample_index', 'saltelli_sample', 'sample_methods']
 
 #: methods evaluated at every workspace pose
 WORKSPACE_METHODS = ("sobol", "morris")
@@ -104,37 +115,201 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
     return scale_samples(np.concatenate(blocks, axis=1).reshape(-1, D), problem)
 
 
-def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> dict:
-    """Draw every method's design once, in the parent.
+def seed_key(seed) -> tuple:
+    """``(entropy, spawn_key, pool_size)``: what rebuilds the seed sequence of ``seed`` exactly (hashable)."""
+    ss = as_seed_sequence(seed)
+    return (ss.entropy, tuple(ss.spawn_key), ss.pool_size)
 
-    Returns ``{method: X}`` with X of shape (n_rows, n_sources) in internal
-    units (zero columns for fixed sources). Morris screens over the tolerance
-    interval ``[-t, t]`` (its grid levels include the interval ends, where an
-    unbounded normal has no quantile).
+
+def _from_key(key: tuple) -> np.random.SeedSequence:
+    return np.random.SeedSequence(key[0], spawn_key=key[1], pool_size=key[2])
+
+
+@dataclass(frozen=True)
+class DesignRecipe:
+    """Everything a process needs to draw a study's designs itself: hashable and a few kB pickled.
+
+    Attributes
+    ----------
+    tolerances : ToleranceSet
+    samples, second_order, trajectories, morris_levels :
+        The design settings of :class:`MCConfig`.
+    seeds : tuple of (name, seed key)
+        One per design, in order: a method of :data:`WORKSPACE_METHODS` or
+        :data:`POINT_METHODS`, or ``"_stats"`` (a plain random sample of
+        ``samples`` machines for the error statistics of a study without
+        Sobol'); the key is :func:`seed_key` of the seed it is drawn from.
     """
-    from SALib.sample import fast_sampler, latin
-    from SALib.sample import morris as morris_sampler
 
-    problem = tolerances.salib_problem()
-    out = {}
-    for m in methods:
-        s = seed_int(seeds[m])
-        if m == "sobol":
-            X = saltelli_sample(problem, config.samples, calc_second_order=config.second_order, seed=s)
-        elif m == "morris":
-            t = tolerances.t[tolerances.active]
+    tolerances: object
+    samples: int
+    second_order: bool
+    trajectories: int
+    morris_levels: int
+    seeds: tuple
+
+    @classmethod
+    def of(cls, methods, tolerances, config: MCConfig, seeds: dict) -> DesignRecipe:
+        """The recipe of ``sample_methods(methods, tolerances, config, seeds)``."""
+        return cls(tolerances, int(config.samples), bool(config.second_order), int(config.trajectories),
+                   int(config.morris_levels), tuple((m, seed_key(seeds[m])) for m in methods))
+
+    @property
+    def names(self) -> tuple:
+        return tuple(m for m, _ in self.seeds)
+
+    def only(self, names, **extra) -> DesignRecipe:
+        """The recipe of the designs ``names`` only, plus designs ``name=seed`` (e.g. ``_stats=seeds["stats"]``).
+
+        Each design depends on its own seed only: the arrays are the same as in
+        the full recipe.
+        """
+        keep = dict(self.seeds)
+        return DesignRecipe(self.tolerances, self.samples, self.second_order, self.trajectories,
+                            self.morris_levels, tuple((m, keep[m]) for m in names)
+                            + tuple((m, seed_key(s)) for m, s in extra.items()))
+
+    def n_rows(self, name: str) -> int:
+        """Rows (machines) of design ``name``, without drawing it (the sizes of SALib's samplers)."""
+        D = int(np.count_nonzero(self.tolerances.active))
+        if name == "sobol":
+            return self.samples * (2 * D + 2 if self.second_order else D + 2)
+        if name == "morris":
+            return self.trajectories * (D + 1)
+        if name == "efast":
+            return max(self.samples, 65) * D
+        if name in ("delta", "_stats"):
+            return self.samples
+        raise KeyError(name)
+
+    def draw(self, name: str) -> np.ndarray:
+        """Design ``name`` drawn afresh: shape (n_rows, n_sources), internal units, zero columns for fixed sources."""
+        key = dict(self.seeds)[name]
+        tol = self.tolerances
+        if name == "_stats":
+            return tol.sample(self.samples, np.random.default_rng(_from_key(key)))
+        from SALib.sample import fast_sampler, latin
+        from SALib.sample import morris as morris_sampler
+
+        problem = tol.salib_problem()
+        s = seed_int(_from_key(key))
+        if name == "sobol":
+            X = saltelli_sample(problem, self.samples, calc_second_order=self.second_order, seed=s)
+        elif name == "morris":
+            t = tol.t[tol.active]
             box = {"num_vars": problem["num_vars"], "names": problem["names"], "bounds": [[-a, a] for a in t]}
-            X = morris_sampler.sample(box, config.trajectories, num_levels=config.morris_levels, seed=s)
-        elif m == "efast":
-            X = fast_sampler.sample(problem, max(config.samples, 65), M=4, seed=s)
-        elif m == "delta":
-            X = latin.sample(problem, config.samples, seed=s)
+            X = morris_sampler.sample(box, self.trajectories, num_levels=self.morris_levels, seed=s)
+        elif name == "efast":
+            X = fast_sampler.sample(problem, max(self.samples, 65), M=4, seed=s)
+        elif name == "delta":
+            X = latin.sample(problem, self.samples, seed=s)
         else:  # pragma: no cover - validated by the study loader
-            raise ValueError(m)
-        out[m] = np.ascontiguousarray(tolerances.expand(np.asarray(X, dtype=float)))
+            raise ValueError(name)
+        return np.ascontiguousarray(tol.expand(np.asarray(X, dtype=float)))
+
+
+#: the designs drawn in this process, by recipe: one study's at a time (a worker draws a study's designs once,
+#: for all its chunks and for every model of the study, and holds no older study's)
+_LOCK = threading.Lock()
+
+
+@lru_cache(maxsize=1)
+def _cached_design(recipe: DesignRecipe) -> dict:
+    out = {}
+    for m in recipe.names:
+        X = recipe.draw(m)
+        X.flags.writeable = False  # shared by every chunk of the process
+        out[m] = X
     return out
 
 
+def design_arrays(recipe: DesignRecipe) -> dict:
+    """``{name: X}`` of ``recipe``, drawn once per process (the last recipe's arrays are kept, read-only)."""
+    with _LOCK:  # threads of one process draw it once
+        return _cached_design(recipe)
+
+
+class Design(Mapping):
+    """A study's designs ``{name: X}``, drawn on first access from their :class:`DesignRecipe`.
+
+    Pickles to its recipe only (a chunk task carries a few kB, not the sample
+    matrices); every process draws the arrays once (:func:`design_arrays`),
+    bit-identical to the parent's draw. ``n_rows`` gives the sizes without
+    drawing.
+    """
+
+    def __init__(self, recipe: DesignRecipe):
+        self.recipe = recipe
+
+    def __getitem__(self, name):
+        if name not in self.recipe.names:
+            raise KeyError(name)
+        return design_arrays(self.recipe)[name]
+
+    def __iter__(self):
+        return iter(self.recipe.names)
+
+    def __len__(self):
+        return len(self.recipe.seeds)
+
+    def __contains__(self, name):
+        return name in self.recipe.names
+
+    def __reduce__(self):
+        return (Design, (self.recipe,))
+
+    def __repr__(self):
+        return f"Design({list(self.recipe.names)}, samples={self.recipe.samples})"
+
+    def n_rows(self, name: str) -> int:
+        return self.recipe.n_rows(name)
+
+    def arrays(self) -> dict:
+        """The drawn ``{name: X}`` (drawn now if this process has not yet)."""
+        return design_arrays(self.recipe)
+
+
+@dataclass(frozen=True)
+class ResampleRecipe:
+    """The bootstrap row indices ``draw_resample_index(samples, bootstrap, seed)`` as a hashable recipe."""
+
+    samples: int
+    bootstrap: int
+    seed: tuple
+
+    @classmethod
+    def of(cls, samples: int, bootstrap: int, seed) -> ResampleRecipe:
+        return cls(int(samples), int(bootstrap), seed_key(seed))
+
+
+@lru_cache(maxsize=1)
+def _cached_resample_index(recipe: ResampleRecipe) -> np.ndarray:
+    from kinsens.gsa.sobol import draw_resample_index
+
+    r = draw_resample_index(recipe.samples, recipe.bootstrap, seed=_from_key(recipe.seed))
+    r.flags.writeable = False
+    return r
+
+
+def resample_index(r):
+    """The bootstrap indices of a :class:`ResampleRecipe` (drawn once per process), or ``r`` itself."""
+    if isinstance(r, ResampleRecipe):
+        with _LOCK:
+            return _cached_resample_index(r)
+    return r
+
+
+def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> Design:
+    """Every method's design, ``{method: X}``, drawn on first access (:class:`Design`).
+
+    X has shape (n_rows, n_sources) in internal units (zero columns for fixed
+    sources). Morris screens over the tolerance interval ``[-t, t]`` (its grid
+    levels include the interval ends, where an unbounded normal has no
+    quantile). Passed to :func:`kinsens.montecarlo.run_monte_carlo` as
+    ``samples``, the same machines serve every model, and the chunk tasks
+    carry the recipe, not the arrays.
+    """
+    return Design(DesignRecipe.of(methods, tolerances, config, seeds))
 
 
 def grouped_saltelli(problem: dict, N: int, seed) -> np.ndarray:

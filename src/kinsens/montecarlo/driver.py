@@ -13,9 +13,11 @@ never reordered or dropped (Sobol estimators depend on row order): a pose where
 some machine cannot assemble gets NaN indices and its failures are counted.
 
 Determinism: every per-pose result depends only on the pose, the samples (drawn
-once in the parent from the study seed) and seeds spawned per pose in the
-parent; reductions run along the contiguous sample axis. Results are therefore
-bit-identical for any ``n_jobs``, chunk size and joblib backend.
+from the study seed: a task carries the design's recipe, a few kB, and every
+process draws the same arrays once, see :mod:`kinsens.montecarlo.designs`) and
+seeds spawned per pose in the parent; reductions run along the contiguous
+sample axis. Results are therefore bit-identical for any ``n_jobs``, chunk size
+and joblib backend.
 """
 
 
@@ -28,15 +30,14 @@ import time
 import numpy as np
 
 from kinsens._validation import check_choice
-from kinsens.gsa.sobol import (
-    draw_resample_index,
-)
 from kinsens.montecarlo.checkpoint import Checkpoint, plan_chunks
 from kinsens.montecarlo.designs import (
     POINT_METHODS,
     WORKSPACE_METHODS,
+    Design,
+    DesignRecipe,
     MCConfig,
-    sample_methods,
+    ResampleRecipe,
 )
 from kinsens.montecarlo.kernel import chunk_task, linear_contributions
 from kinsens.montecarlo.result import (
@@ -144,6 +145,23 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
     return max(1, -(-n_poses // max(n_chunks, 1)))
 
 
+def _designs(methods, tolerances, config, seeds, samples):
+    """The designs the tasks carry, and their rows: a :class:`Design` (its recipe) unless ``samples`` are arrays.
+
+    Without Sobol' the error statistics come from a plain random sample
+    ``"_stats"`` (seed ``"stats"``). Pre-drawn arrays (a plain dict) are
+    carried as they are.
+    """
+    if samples is None or isinstance(samples, Design):
+        recipe = samples.recipe if samples is not None else DesignRecipe.of(methods, tolerances, config, seeds)
+        X = Design(recipe.only(methods, **({} if "sobol" in methods else {"_stats": seeds["stats"]})))
+        return X, {m: X.n_rows(m) for m in X}
+    X = {m: samples[m] for m in methods}
+    if "sobol" not in X:
+        X["_stats"] = tolerances.sample(config.samples, np.random.default_rng(seeds["stats"]))
+    return X, {m: x.shape[0] for m, x in X.items()}
+
+
 def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed, *, labels, points,
                     samples: dict | None = None, label: str = "", checkpoint: Checkpoint | None = None,
                     job: str | None = None) -> MCResult:
@@ -179,17 +197,16 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     seeds = study_seeds(seed)
     active = tolerances.active
     D = int(active.sum())
-    X = dict(samples) if samples is not None else sample_methods(methods, tolerances, config, seeds)
-    X = {m: X[m] for m in methods}
-    if "sobol" not in X:
-        X["_stats"] = tolerances.sample(config.samples, np.random.default_rng(seeds["stats"]))
-    r_index = draw_resample_index(config.samples, config.bootstrap, seed=seeds["bootstrap"]) if "sobol" in X else None
+    X, rows_of = _designs(methods, tolerances, config, seeds, samples)
+    # the tasks carry recipes (a few kB), not the sample matrices and the bootstrap indices: each process
+    # draws those once, bit-identical to the parent's draw (kinsens.montecarlo.designs)
+    r_index = ResampleRecipe.of(config.samples, config.bootstrap, seeds["bootstrap"]) if "sobol" in X else None
     pose_seeds = spawn(seeds["pose"], len(q))
     J = mech.jacobian(model, q)
     conv_sizes = []
     if config.convergence and "sobol" in X:
         conv_sizes = [config.samples // 2**k for k in (4, 3, 2, 1) if config.samples // 2**k >= 16]
-    rows = sum(x.shape[0] for x in X.values())
+    rows = sum(rows_of.values())
     if config.chunk_poses:
         size = config.chunk_poses
     else:
@@ -238,7 +255,7 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     all_meet = float(pp["all_meet"].mean()) if "all_meet" in pp else None
     return MCResult(model, tuple(methods), mech.source_names, tuple(mech.groups), outputs, tuple(labels),
                     np.asarray(points), pp, agg, conv, all_meet,
-                    {m: x.shape[0] for m, x in X.items()}, time.perf_counter() - t0,
+                    rows_of, time.perf_counter() - t0,
                     tuple(g.norm for g in mech.output_groups), tuple(mech.task_columns()),
                     tuple((g.norm, tuple(r)) for g, r in mech.group_rows()))
 

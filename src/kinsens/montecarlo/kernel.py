@@ -11,7 +11,7 @@ from kinsens.gsa.sobol import (
     saltelli_indices,
 )
 from kinsens.mechanisms.base import ARCSEC_PER_RAD
-from kinsens.montecarlo.designs import POINT_METHODS
+from kinsens.montecarlo.designs import POINT_METHODS, Design, resample_index
 from kinsens.seeds import seed_int
 
 __all__ = ['CAPABILITY_PERCENTILES', 'linear_contributions', 'error_outputs', 'chunk_task', 'point_method']
@@ -59,8 +59,16 @@ def error_outputs(e, rows):
 
 
 def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes):
-    """Evaluate all sample rows at the poses ``q``; return per-pose statistics."""
+    """Evaluate all sample rows at the poses ``q``; return per-pose statistics.
+
+    ``methods_X`` is ``{method: X}`` or a :class:`~kinsens.montecarlo.designs.Design` (its recipe: the arrays are
+    drawn once in this process), ``r_index`` the bootstrap indices or their
+    :class:`~kinsens.montecarlo.designs.ResampleRecipe`.
+    """
     D = int(active.sum())
+    if isinstance(methods_X, Design):
+        methods_X = methods_X.arrays()
+    r_index = resample_index(r_index)
     res = {}
     stats_X = methods_X.get("sobol", methods_X.get("_stats"))
     e, ok = mech.error(model, q, stats_X)
