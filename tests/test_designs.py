@@ -18,3 +18,22 @@ def test_saltelli_sample_is_salib_bit_for_bit(second, D, N, seed):
     got = saltelli_sample(problem, N, calc_second_order=second, seed=seed)
     assert got.shape == ref.shape == (N * (2 * D + 2 if second else D + 2), D)
     np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize("second", [False, True])
+def test_saltelli_sample_in_blocks_into_columns_is_salib_bit_for_bit(monkeypatch, second):
+    """Built and scaled a few base points at a time, straight into the active columns of a wider array."""
+    from kinsens.montecarlo import designs
+
+    monkeypatch.setattr(designs, "_SALTELLI_BLOCK", 5)  # 64 base points: 13 blocks, the last one short
+    D, N = 4, 64
+    problem = {"num_vars": D, "names": [f"s{j}" for j in range(D)], "dists": ["unif", "norm", "triang", "truncnorm"],
+               "bounds": [[-0.1, 0.1], [0.0, 0.05], [-0.2, 0.3, 0.5], [-0.1, 0.1, 0.0, 0.03]]}
+    ref = salib_sample.sample(dict(problem), N, calc_second_order=second, scramble=True, seed=11)
+    cols = np.array([0, 2, 3, 5])
+    out = np.zeros((len(ref), 7))
+    got = saltelli_sample(problem, N, calc_second_order=second, seed=11, out=out, columns=cols)
+    assert got is out and problem["sample_scaled"]
+    np.testing.assert_array_equal(got[:, cols], ref)
+    assert not got[:, [1, 4, 6]].any()
+    np.testing.assert_array_equal(saltelli_sample(problem, N, calc_second_order=second, seed=11), ref)

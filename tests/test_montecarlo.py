@@ -307,3 +307,24 @@ def test_recipe_tasks_equal_pre_drawn_arrays(par2_small):
         assert r.n_rows == runs[0].n_rows == {"sobol": 128 * 14, "morris": cfg.trajectories * 13}
         for a, b in zip(_frames(runs[0]), _frames(r)):
             pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_exact_maps_are_per_machine_so_row_blocks_change_no_bit(monkeypatch):
+    """The kernel evaluates the exact map FK_ROWS rows at a time: every registered mechanism and model gives the
+    same bits for the rows in blocks as in one call (odd block sizes, realistic tolerances)."""
+    from kinsens.mechanisms import MECHANISMS
+    from kinsens.montecarlo import kernel
+
+    rng = np.random.default_rng(3)
+    for key, cls in sorted(MECHANISMS.items()):
+        for mech in cls.examples():
+            q = mech.example_poses()[:3]
+            scale = np.where(mech.groups == "linear", 0.05, 0.05 * np.pi / 180)
+            X = rng.uniform(-1.0, 1.0, size=(301, mech.n_sources)) * scale
+            for model in mech.models:
+                e, ok = mech.error(model, q, X)
+                monkeypatch.setattr(kernel, "FK_ROWS", 37)
+                eb, okb = kernel.exact_errors(mech, model, q, X)
+                monkeypatch.setattr(kernel, "FK_ROWS", 2**16)
+                assert eb.dtype == e.dtype and eb.tobytes() == e.tobytes(), (key, model)
+                assert np.array_equal(okb, ok), (key, model)

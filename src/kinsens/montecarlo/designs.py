@@ -84,7 +84,13 @@ class MCConfig:
         check_int(self.trajectories, "trajectories", "MCConfig", minimum=2)
 
 
-def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int) -> np.ndarray:
+#: base points of the Saltelli design assembled and scaled at a time (bounds the temporaries; the rows of each
+#: base point do not depend on the others)
+_SALTELLI_BLOCK = 4096
+
+
+def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int, out: np.ndarray | None = None,
+                    columns=None) -> np.ndarray:
     """``SALib.sample.sobol.sample(problem, N, scramble=True, seed=seed)`` without its per-element Python loop.
 
     The same scrambled Sobol' base sequence (``scipy.stats.qmc.Sobol``, 2D
@@ -93,6 +99,11 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
     by array copies, then SALib's own ``scale_samples``: bit-identical to
     SALib (tests/test_designs.py), ~100x faster (SALib's loop took 15 s at
     N = 4096, D = 42 under load).
+
+    The rows are built and scaled :data:`_SALTELLI_BLOCK` base points at a time
+    (the scaling is per element: the same values) straight into ``out`` (its
+    ``columns``, default all), so the temporaries stay small next to the
+    design.
 
     With ``groups`` in ``problem`` (first order only) the D mixes become one
     per group, "B's inputs of group k in A" (:func:`grouped_saltelli`).
@@ -106,13 +117,23 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
         raise ValueError("saltelli_sample: a grouped design is first order only.")
     member = (np.array([[g == k for g in groups] for k in dict.fromkeys(groups)]) if groups
               else np.eye(D, dtype=bool))  # (mixes, D): which inputs each mix takes from the other matrix
+    per = 2 + member.shape[0] * (2 if calc_second_order else 1)  # rows per base point
     base = qmc.Sobol(d=2 * D, scramble=True, seed=seed).random(N)
-    A, B = base[:, None, :D], base[:, None, D:]
-    blocks = [A, np.where(member[None], B, A)]
-    if calc_second_order:
-        blocks.append(np.where(member[None], A, B))
-    blocks.append(B)
-    return scale_samples(np.concatenate(blocks, axis=1).reshape(-1, D), problem)
+    if out is None:
+        out = np.empty((N * per, D))
+    cols = slice(None) if columns is None else columns
+    for b0 in range(0, N, _SALTELLI_BLOCK):
+        b1 = min(N, b0 + _SALTELLI_BLOCK)
+        A, B = base[b0:b1, None, :D], base[b0:b1, None, D:]
+        blocks = [A, np.where(member[None], B, A)]
+        if calc_second_order:
+            blocks.append(np.where(member[None], A, B))
+        blocks.append(B)
+        rows = scale_samples(np.concatenate(blocks, axis=1).reshape(-1, D), dict(problem))
+        out[b0 * per:b1 * per, cols] = rows
+        del rows, blocks
+    problem["sample_scaled"] = True  # as SALib's scale_samples marks the problem
+    return out
 
 
 def seed_key(seed) -> tuple:
@@ -193,9 +214,11 @@ class DesignRecipe:
 
         problem = tol.salib_problem()
         s = seed_int(_from_key(key))
-        if name == "sobol":
-            X = saltelli_sample(problem, self.samples, calc_second_order=self.second_order, seed=s)
-        elif name == "morris":
+        if name == "sobol":  # straight into the columns of the active sources
+            out = np.zeros((self.n_rows(name), len(tol.items)))
+            return saltelli_sample(problem, self.samples, calc_second_order=self.second_order, seed=s, out=out,
+                                   columns=slice(None) if tol.active.all() else np.flatnonzero(tol.active))
+        if name == "morris":
             t = tol.t[tol.active]
             box = {"num_vars": problem["num_vars"], "names": problem["names"], "bounds": [[-a, a] for a in t]}
             X = morris_sampler.sample(box, self.trajectories, num_levels=self.morris_levels, seed=s)
@@ -205,7 +228,8 @@ class DesignRecipe:
             X = latin.sample(problem, self.samples, seed=s)
         else:  # pragma: no cover - validated by the study loader
             raise ValueError(name)
-        return np.ascontiguousarray(tol.expand(np.asarray(X, dtype=float)))
+        X = np.asarray(X, dtype=float)
+        return np.ascontiguousarray(X if tol.active.all() else tol.expand(X))
 
 
 #: the designs drawn in this process, by recipe: one study's at a time (a worker draws a study's designs once,
@@ -287,6 +311,8 @@ def _cached_resample_index(recipe: ResampleRecipe) -> np.ndarray:
     from kinsens.gsa.sobol import draw_resample_index
 
     r = draw_resample_index(recipe.samples, recipe.bootstrap, seed=_from_key(recipe.seed))
+    if recipe.samples <= np.iinfo(np.int32).max:  # the same row indices in half the memory (26 MB at N = 2^16)
+        r = r.astype(np.int32)
     r.flags.writeable = False
     return r
 

@@ -14,11 +14,16 @@ from kinsens.mechanisms.base import ARCSEC_PER_RAD
 from kinsens.montecarlo.designs import POINT_METHODS, Design, resample_index
 from kinsens.seeds import seed_int
 
-__all__ = ['CAPABILITY_PERCENTILES', 'linear_contributions', 'error_outputs', 'chunk_task', 'point_method']
+__all__ = ['CAPABILITY_PERCENTILES', 'FK_ROWS', 'linear_contributions', 'error_outputs', 'exact_errors', 'chunk_task',
+           'point_method']
 
 #: percentiles of the signed error per direction (the percentile-based capability, ISO 22514-2: the normal
 #: ±3σ points and the median)
 CAPABILITY_PERCENTILES = (0.135, 50.0, 99.865)
+#: sample rows per call of a mechanism's exact map: its per-machine temporaries (PAR2: ~15 float64 per row of
+#: perturbed parameters) are bounded by this instead of by the whole design (N = 2^16, 14 sources: 917,504 rows,
+#: 169 MB traced at one pose in one call, 2^16 rows at a time: the errors plus ~12 MB)
+FK_ROWS = 2**16
 
 def linear_contributions(J, std):
     """Linearised variance contributions ``J_kj² σ_j² / Σ_j J_kj² σ_j²``.
@@ -48,14 +53,41 @@ def linear_contributions(J, std):
 # --------------------------------------------------------------------------- #
 # per-chunk work (runs in workers)
 # --------------------------------------------------------------------------- #
+def exact_errors(mech, model, q, X):
+    """``mech.error(model, q, X)``, evaluated :data:`FK_ROWS` sample rows at a time.
+
+    The exact maps are per machine (their own blocking does not change a bit:
+    tests/test_montecarlo.py checks every registered mechanism), so the errors
+    equal one call's; only the map's temporaries shrink.
+    """
+    n = X.shape[0]
+    if n <= FK_ROWS:
+        return mech.error(model, q, X)
+    e = ok = None
+    for r0 in range(0, n, FK_ROWS):
+        r1 = min(n, r0 + FK_ROWS)
+        eb, okb = mech.error(model, q, X[r0:r1])
+        if e is None:
+            e = np.empty(eb.shape[:-1] + (n,), dtype=eb.dtype)
+            ok = np.empty(okb.shape[:-1] + (n,), dtype=okb.dtype)
+        e[..., r0:r1] = eb
+        ok[..., r0:r1] = okb
+        del eb, okb
+    return e, ok
+
+
 def error_outputs(e, rows):
     """(n_out, P, n) errors -> (P, n_out + n_groups, n): one error norm per output group appended.
 
     ``rows`` are the output-row indices of each group (:meth:`Mechanism.group_rows`):
-    a norm never mixes mm and rad.
+    a norm never mixes mm and rad. Written into one array (no concatenated copy).
     """
-    norms = [np.sqrt(np.einsum("kpn,kpn->pn", e[r], e[r])) for r in rows]
-    return np.ascontiguousarray(np.concatenate([e, np.stack(norms)], axis=0).transpose(1, 0, 2))
+    K, P, n = e.shape
+    Y = np.empty((P, K + len(rows), n), dtype=np.result_type(e.dtype, np.float64))
+    Y[:, :K] = e.transpose(1, 0, 2)
+    for g, r in enumerate(rows):
+        Y[:, K + g] = np.sqrt(np.einsum("kpn,kpn->pn", e[r], e[r]))
+    return Y
 
 
 def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes):
@@ -71,7 +103,7 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
     r_index = resample_index(r_index)
     res = {}
     stats_X = methods_X.get("sobol", methods_X.get("_stats"))
-    e, ok = mech.error(model, q, stats_X)
+    e, ok = exact_errors(mech, model, q, stats_X)
     rows = [r for _, r in mech.group_rows()]
     Y = error_outputs(e, rows)  # (P, n_out + n_groups, n)
     nrm = Y[:, e.shape[0], :]  # the first group's (position) norm: the error statistics and the spec
@@ -85,11 +117,13 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
         res["max"] = nrm.max(axis=1)
         res["p95"] = np.percentile(nrm, 95, axis=1)
         pos = rows[0]  # the linearisation error of the position, mm
-        lin = np.einsum("pks,ns->kpn", J[:, pos], stats_X)
-        d = e[pos] - lin
+        d = np.einsum("pks,ns->kpn", J[:, pos], stats_X)  # the linearised errors J dP
+        np.subtract(e[pos], d, out=d)  # their difference from the exact ones, in place
         dn = np.sqrt(np.einsum("kpn,kpn->pn", d, d))
+        del d
         res["lin_rms"] = np.sqrt((dn * dn).mean(axis=1))
         res["lin_max"] = dn.max(axis=1)
+        del dn
         if len(rows) > 1:  # the orientation error norm, rad
             rn = Y[:, e.shape[0] + 1, :]
             res["rot_mean"] = rn.mean(axis=1)
@@ -103,6 +137,7 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
         res["dir_mean"] = np.nanmean(ep, axis=2).T  # (P, K)
         res["dir_std"] = np.nanstd(ep, axis=2, ddof=1).T
         res["dir_pct"] = pct(ep, CAPABILITY_PERCENTILES, axis=2).transpose(2, 1, 0)  # (P, K, 3)
+    del ep
     if cfg.spec_mm is not None or cfg.spec_arcsec is not None:
         meets = ok.copy()
         if cfg.spec_mm is not None:
@@ -119,9 +154,12 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
         step = (2 * D + 2 if cfg.second_order else D + 2) if "sobol" in methods_X else 1
         res["n_meet_base"] = meets[:, ::step].sum(axis=1)
         res["n_base"] = np.full(len(q), meets[:, ::step].shape[1])
+        del meets
+    del e, nrm  # only the outputs Y from here on
     if "sobol" in methods_X:
         good = nf == 0
-        Yg = np.where(good[:, None, None], Y, 0.0)
+        Yg = Y if good.all() else np.where(good[:, None, None], Y, 0.0)  # a pose with a failed machine: NaN below
+        del Y
         est = saltelli_indices(Yg, D, calc_second_order=cfg.second_order, conf_level=cfg.conf_level,
                                resample_index=r_index, keep_resamples=True)
         bad = ~good
@@ -146,7 +184,7 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
         # one vectorised call for the chunk (kinsens.gsa.morris: SALib's morris.analyze per output, with each
         # pose's seed, to rounding); poses with a failed row stay NaN
         Xm = methods_X["morris"]
-        em, okm = mech.error(model, q, Xm)
+        em, okm = exact_errors(mech, model, q, Xm)
         Ym = error_outputs(em, rows)
         n_out = Ym.shape[1]
         mu_star = np.full((len(q), n_out, D), np.nan)
@@ -173,8 +211,9 @@ def point_method(m, mech, model, q, X, active, pose_seeds, cfg):
     from kinsens.gsa.delta import delta_indices
 
     D = int(active.sum())
-    e, ok = mech.error(model, q, X)
+    e, ok = exact_errors(mech, model, q, X)
     Y = error_outputs(e, [r for _, r in mech.group_rows()])
+    del e
     n_out = Y.shape[1]
     keys = ("S1", "ST") if m == "efast" else ("delta", "S1")
     out = {f"{m}_{k}": np.full((len(q), n_out, D), np.nan) for k in keys}
