@@ -232,12 +232,12 @@ def test_balanced_chunks_multiple_of_workers():
 
 
 def _draw_in_this_process(recipe):
-    from kinsens.montecarlo.designs import _cached_design, design_arrays
+    from kinsens.montecarlo.designs import _cached_design, design_arrays, design_sources
 
-    first = design_arrays(recipe)
+    first = design_sources(recipe)
     misses = _cached_design.cache_info().misses
-    again = design_arrays(recipe)  # a second chunk of the same study: no new draw, the same arrays
-    return first, again is first and _cached_design.cache_info().misses == misses
+    again = design_sources(recipe)  # a second chunk of the same study: no new draw, the same arrays
+    return design_arrays(recipe), again is first and _cached_design.cache_info().misses == misses
 
 
 @pytest.mark.parametrize("second_order", [False, True])
@@ -286,8 +286,11 @@ def test_design_rebuilt_in_a_worker_is_the_parents_bit_for_bit(second_order):
         assert cached and set(arrays) == set(methods)
         for k in methods:
             assert arrays[k].dtype == parent[k].dtype and arrays[k].tobytes() == parent[k].tobytes(), k
-    with pytest.raises(ValueError):
-        design["sobol"][0, 0] = 1.0  # the cached arrays are shared by every chunk: read-only
+    src = design.sources()  # what the chunks of this process read: shared, read-only
+    for X in (src["sobol"].A, src["sobol"].B, src["morris"], src["efast"], src["delta"]):
+        with pytest.raises(ValueError):
+            X[0, 0] = 1.0
+    assert src["sobol"].A.nbytes + src["sobol"].B.nbytes == 2 * 64 * int(tol.active.sum()) * 8  # 2 N D floats
     with pytest.raises(TypeError):
         design["extra"] = parent["sobol"]
 

@@ -20,7 +20,8 @@ from kinsens._validation import check_int, check_power_of_two
 from kinsens.seeds import as_seed_sequence, seed_int
 
 __all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'Design', 'DesignRecipe', 'ResampleRecipe',
-           'design_arrays', 'grouped_saltelli', 'resample_index', 'saltelli_sample', 'sample_methods']
+           'SaltelliRows', 'design_arrays', 'design_sources', 'grouped_saltelli', 'resample_index', 'row_blocks',
+           'saltelli_sample', 'sample_methods']
 
 #: methods evaluated at every workspace pose
 WORKSPACE_METHODS = ("sobol", "morris")
@@ -136,6 +137,80 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
     return out
 
 
+class SaltelliRows:
+    """A Saltelli design held as its two scaled base matrices; its rows assembled on demand, a block at a time.
+
+    Every row of the design mixes the columns of ``A`` and ``B`` (rows per base
+    point: ``A``, the mixes "B's columns of mix k in A", with second order the
+    mixes "A's columns of mix k in B", then ``B``), and SALib's scaling is per
+    element, so the rows assembled from the scaled ``A`` and ``B`` equal
+    :func:`saltelli_sample` bit for bit (tested) in ``2 N D`` floats instead of
+    ``N (D + 2) D`` (N = 2^16, D = 12: 12.6 MB instead of 88 MB).
+
+    Parameters
+    ----------
+    A, B : ndarray (N, D)
+        The scaled base matrices (the active sources' columns).
+    member : ndarray of bool (mixes, D)
+    second_order : bool
+    n_sources : int
+        Columns of the assembled rows (zero where ``columns`` does not place any).
+    columns : slice or ndarray
+        Where the D columns go.
+    """
+
+    def __init__(self, A, B, member, second_order, n_sources, columns):
+        self.A, self.B, self.member, self.second_order = A, B, member, bool(second_order)
+        self.n_sources, self.columns = int(n_sources), columns
+        self.per = 2 + member.shape[0] * (2 if second_order else 1)  # rows per base point
+        self.shape = (A.shape[0] * self.per, self.n_sources)
+
+    @property
+    def n_rows(self) -> int:
+        return self.shape[0]
+
+    def base_rows(self, b0: int, b1: int) -> np.ndarray:
+        """The rows of base points ``b0 .. b1 - 1``: shape ((b1 - b0) per, n_sources)."""
+        A, B, member = self.A[b0:b1, None, :], self.B[b0:b1, None, :], self.member[None]
+        blocks = [A, np.where(member, B, A)]
+        if self.second_order:
+            blocks.append(np.where(member, A, B))
+        blocks.append(B)
+        rows = np.concatenate(blocks, axis=1).reshape(-1, A.shape[-1])
+        if isinstance(self.columns, slice) and self.columns == slice(None) and rows.shape[1] == self.n_sources:
+            return rows
+        out = np.zeros((rows.shape[0], self.n_sources))
+        out[:, self.columns] = rows
+        return out
+
+    def blocks(self, max_rows: int):
+        """``(r0, r1, rows)`` over the design, whole base points of at most ``max_rows`` rows (at least one)."""
+        step = max(1, max_rows // self.per)
+        N = self.A.shape[0]
+        for b0 in range(0, N, step):
+            b1 = min(N, b0 + step)
+            yield b0 * self.per, b1 * self.per, self.base_rows(b0, b1)
+
+    def full(self) -> np.ndarray:
+        """The whole design, (n_rows, n_sources)."""
+        out = np.empty(self.shape)
+        for r0, r1, rows in self.blocks(2**16):
+            out[r0:r1] = rows
+        return out
+
+
+def row_blocks(X, max_rows: int):
+    """``(r0, r1, rows)`` over the rows of a design (an array or :class:`SaltelliRows`), at most ``max_rows``
+    at a time (a :class:`SaltelliRows` in whole base points)."""
+    if isinstance(X, SaltelliRows):
+        yield from X.blocks(max_rows)
+        return
+    n = X.shape[0]
+    for r0 in range(0, max(n, 1), max_rows):
+        r1 = min(n, r0 + max_rows)
+        yield r0, r1, X[r0:r1]
+
+
 def seed_key(seed) -> tuple:
     """``(entropy, spawn_key, pool_size)``: what rebuilds the seed sequence of ``seed`` exactly (hashable)."""
     ss = as_seed_sequence(seed)
@@ -214,10 +289,8 @@ class DesignRecipe:
 
         problem = tol.salib_problem()
         s = seed_int(_from_key(key))
-        if name == "sobol":  # straight into the columns of the active sources
-            out = np.zeros((self.n_rows(name), len(tol.items)))
-            return saltelli_sample(problem, self.samples, calc_second_order=self.second_order, seed=s, out=out,
-                                   columns=slice(None) if tol.active.all() else np.flatnonzero(tol.active))
+        if name == "sobol":
+            return self.saltelli_rows().full()
         if name == "morris":
             t = tol.t[tol.active]
             box = {"num_vars": problem["num_vars"], "names": problem["names"], "bounds": [[-a, a] for a in t]}
@@ -232,6 +305,33 @@ class DesignRecipe:
         return np.ascontiguousarray(X if tol.active.all() else tol.expand(X))
 
 
+    def saltelli_rows(self) -> SaltelliRows:
+        """The Saltelli design as :class:`SaltelliRows`: the base sequence of :func:`saltelli_sample`, its A and
+        B scaled by SALib's ``scale_samples``."""
+        from scipy.stats import qmc
+        from SALib.util import scale_samples
+
+        tol = self.tolerances
+        problem = tol.salib_problem()
+        D = int(problem["num_vars"])
+        base = qmc.Sobol(d=2 * D, scramble=True, seed=seed_int(_from_key(dict(self.seeds)["sobol"]))).random(
+            self.samples)
+        A = scale_samples(np.ascontiguousarray(base[:, :D]), dict(problem))
+        B = scale_samples(np.ascontiguousarray(base[:, D:]), dict(problem))
+        for M in (A, B):
+            M.flags.writeable = False
+        return SaltelliRows(A, B, np.eye(D, dtype=bool), self.second_order, len(tol.items),
+                            slice(None) if tol.active.all() else np.flatnonzero(tol.active))
+
+    def source(self, name: str):
+        """What a process keeps of design ``name``: :class:`SaltelliRows` for Sobol', else the array."""
+        if name == "sobol":
+            return self.saltelli_rows()
+        X = self.draw(name)
+        X.flags.writeable = False
+        return X
+
+
 #: the designs drawn in this process, by recipe: one study's at a time (a worker draws a study's designs once,
 #: for all its chunks and for every model of the study, and holds no older study's)
 _LOCK = threading.Lock()
@@ -239,27 +339,29 @@ _LOCK = threading.Lock()
 
 @lru_cache(maxsize=1)
 def _cached_design(recipe: DesignRecipe) -> dict:
-    out = {}
-    for m in recipe.names:
-        X = recipe.draw(m)
-        X.flags.writeable = False  # shared by every chunk of the process
-        out[m] = X
-    return out
+    return {m: recipe.source(m) for m in recipe.names}  # read-only: shared by every chunk of the process
+
+
+def design_sources(recipe: DesignRecipe) -> dict:
+    """``{name: DesignRecipe.source(name)}``, drawn once per process (the last recipe's are kept, read-only):
+    what the chunk tasks read the sample rows from (:func:`row_blocks`)."""
+    with _LOCK:  # threads of one process draw it once
+        return _cached_design(recipe)
 
 
 def design_arrays(recipe: DesignRecipe) -> dict:
-    """``{name: X}`` of ``recipe``, drawn once per process (the last recipe's arrays are kept, read-only)."""
-    with _LOCK:  # threads of one process draw it once
-        return _cached_design(recipe)
+    """``{name: X}`` of ``recipe``, whole arrays (the Saltelli design assembled from its cached base matrices)."""
+    return {m: (X.full() if isinstance(X, SaltelliRows) else X) for m, X in design_sources(recipe).items()}
 
 
 class Design(Mapping):
     """A study's designs ``{name: X}``, drawn on first access from their :class:`DesignRecipe`.
 
     Pickles to its recipe only (a chunk task carries a few kB, not the sample
-    matrices); every process draws the arrays once (:func:`design_arrays`),
+    matrices); every process draws the designs once (:func:`design_sources`),
     bit-identical to the parent's draw. ``n_rows`` gives the sizes without
-    drawing.
+    drawing. ``design["sobol"]`` assembles the whole Saltelli design (a new
+    array on every access); the chunk tasks read it a block of rows at a time.
     """
 
     def __init__(self, recipe: DesignRecipe):
@@ -268,7 +370,8 @@ class Design(Mapping):
     def __getitem__(self, name):
         if name not in self.recipe.names:
             raise KeyError(name)
-        return design_arrays(self.recipe)[name]
+        X = design_sources(self.recipe)[name]
+        return X.full() if isinstance(X, SaltelliRows) else X
 
     def __iter__(self):
         return iter(self.recipe.names)
@@ -289,8 +392,12 @@ class Design(Mapping):
         return self.recipe.n_rows(name)
 
     def arrays(self) -> dict:
-        """The drawn ``{name: X}`` (drawn now if this process has not yet)."""
+        """``{name: X}``, whole arrays (drawn now if this process has not yet)."""
         return design_arrays(self.recipe)
+
+    def sources(self) -> dict:
+        """``{name: X or SaltelliRows}``: this process' cached draw (:func:`design_sources`)."""
+        return design_sources(self.recipe)
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from kinsens.gsa.sobol import (
     saltelli_indices,
 )
 from kinsens.mechanisms.base import ARCSEC_PER_RAD
-from kinsens.montecarlo.designs import POINT_METHODS, Design, resample_index
+from kinsens.montecarlo.designs import POINT_METHODS, Design, resample_index, row_blocks
 from kinsens.seeds import seed_int
 
 __all__ = ['CAPABILITY_PERCENTILES', 'FK_ROWS', 'linear_contributions', 'error_outputs', 'exact_errors', 'chunk_task',
@@ -53,27 +53,34 @@ def linear_contributions(J, std):
 # --------------------------------------------------------------------------- #
 # per-chunk work (runs in workers)
 # --------------------------------------------------------------------------- #
-def exact_errors(mech, model, q, X):
-    """``mech.error(model, q, X)``, evaluated :data:`FK_ROWS` sample rows at a time.
+def exact_errors(mech, model, q, X, J=None):
+    """``mech.error(model, q, X)``, evaluated about :data:`FK_ROWS` sample rows at a time.
 
-    The exact maps are per machine (their own blocking does not change a bit:
-    tests/test_montecarlo.py checks every registered mechanism), so the errors
-    equal one call's; only the map's temporaries shrink.
+    ``X``: an array or a :class:`~kinsens.montecarlo.designs.SaltelliRows`
+    (its rows assembled a block at a time). The exact maps are per machine
+    (their own blocking does not change a bit: tests/test_montecarlo.py checks
+    every registered mechanism), so the errors equal one call's; only the
+    map's temporaries shrink. With ``J`` (n_poses, k, n_sources) also the
+    linearised errors ``J X^T``, (k, n_poses, n_rows), from the same blocks.
     """
     n = X.shape[0]
-    if n <= FK_ROWS:
-        return mech.error(model, q, X)
-    e = ok = None
-    for r0 in range(0, n, FK_ROWS):
-        r1 = min(n, r0 + FK_ROWS)
-        eb, okb = mech.error(model, q, X[r0:r1])
+    if n <= FK_ROWS and not hasattr(X, "blocks"):
+        e, ok = mech.error(model, q, X)
+        return (e, ok) if J is None else (e, ok, np.einsum("pks,ns->kpn", J, X))
+    e = ok = lin = None
+    for r0, r1, Xb in row_blocks(X, FK_ROWS):
+        eb, okb = mech.error(model, q, Xb)
         if e is None:
             e = np.empty(eb.shape[:-1] + (n,), dtype=eb.dtype)
             ok = np.empty(okb.shape[:-1] + (n,), dtype=okb.dtype)
+            if J is not None:
+                lin = np.empty((J.shape[1], len(q), n))
         e[..., r0:r1] = eb
         ok[..., r0:r1] = okb
-        del eb, okb
-    return e, ok
+        if J is not None:
+            lin[..., r0:r1] = np.einsum("pks,ns->kpn", J, Xb)
+        del eb, okb, Xb
+    return (e, ok) if J is None else (e, ok, lin)
 
 
 def error_outputs(e, rows):
@@ -99,12 +106,13 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
     """
     D = int(active.sum())
     if isinstance(methods_X, Design):
-        methods_X = methods_X.arrays()
+        methods_X = methods_X.sources()  # arrays, the Saltelli design as SaltelliRows
     r_index = resample_index(r_index)
     res = {}
-    stats_X = methods_X.get("sobol", methods_X.get("_stats"))
-    e, ok = exact_errors(mech, model, q, stats_X)
+    stats_X = methods_X["sobol"] if "sobol" in methods_X else methods_X["_stats"]
     rows = [r for _, r in mech.group_rows()]
+    pos = rows[0]  # the position rows: the linearisation error, the capability, the spec
+    e, ok, d = exact_errors(mech, model, q, stats_X, J=J[:, pos])  # d: the linearised errors J dP
     Y = error_outputs(e, rows)  # (P, n_out + n_groups, n)
     nrm = Y[:, e.shape[0], :]  # the first group's (position) norm: the error statistics and the spec
     nf = (~ok).sum(axis=1)
@@ -116,9 +124,7 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
         res["rms"] = np.sqrt((nrm * nrm).mean(axis=1))
         res["max"] = nrm.max(axis=1)
         res["p95"] = np.percentile(nrm, 95, axis=1)
-        pos = rows[0]  # the linearisation error of the position, mm
-        d = np.einsum("pks,ns->kpn", J[:, pos], stats_X)  # the linearised errors J dP
-        np.subtract(e[pos], d, out=d)  # their difference from the exact ones, in place
+        np.subtract(e[pos], d, out=d)  # the linearisation error of the position (mm), in place
         dn = np.sqrt(np.einsum("kpn,kpn->pn", d, d))
         del d
         res["lin_rms"] = np.sqrt((dn * dn).mean(axis=1))
