@@ -331,3 +331,28 @@ def test_exact_maps_are_per_machine_so_row_blocks_change_no_bit(monkeypatch):
                 monkeypatch.setattr(kernel, "FK_ROWS", 2**16)
                 assert eb.dtype == e.dtype and eb.tobytes() == e.tobytes(), (key, model)
                 assert np.array_equal(okb, ok), (key, model)
+
+
+def test_merger_folds_packed_spec_flags_exactly():
+    """all_meet travels 8 flags to a byte; folded in any order (and with a bool part of an earlier version's
+    checkpoint) it equals the & over every pose."""
+    from kinsens.montecarlo.driver import ChunkMerger
+
+    rng = np.random.default_rng(1)
+    n = 13  # not a multiple of 8: the padding bits must not count
+    flags = rng.random((5, n)) < 0.8
+    parts = [(slice(0, 2), flags[:2]), (slice(2, 3), flags[2:3]), (slice(3, 5), flags[3:])]
+    for order, legacy in (((2, 0, 1), None), ((0, 1, 2), 1)):
+        m = ChunkMerger(5)
+        for i in order:
+            c, f = parts[i]
+            part = {"n_rows": np.full(c.stop - c.start, n), "p_meet": f.mean(axis=1)}
+            if i == legacy:
+                part["all_meet"] = f.all(axis=0)
+            else:
+                part["all_meet_bits"] = np.packbits(f.all(axis=0))
+            m.add(c, part)
+        out = m.result()
+        assert "all_meet_bits" not in out and out["all_meet"].dtype == bool
+        np.testing.assert_array_equal(out["all_meet"], flags.all(axis=0))
+        np.testing.assert_array_equal(out["p_meet"], flags.mean(axis=1))

@@ -418,8 +418,8 @@ def _cached_resample_index(recipe: ResampleRecipe) -> np.ndarray:
     from kinsens.gsa.sobol import draw_resample_index
 
     r = draw_resample_index(recipe.samples, recipe.bootstrap, seed=_from_key(recipe.seed))
-    if recipe.samples <= np.iinfo(np.int32).max:  # the same row indices in half the memory (26 MB at N = 2^16)
-        r = r.astype(np.int32)
+    # the same row indices in the narrowest integer type that holds them (N = 2^16: uint16, 13 MB instead of 52)
+    r = r.astype(np.uint16 if recipe.samples <= 2**16 else np.int32 if recipe.samples <= 2**31 else r.dtype)
     r.flags.writeable = False
     return r
 

@@ -76,12 +76,14 @@ class ChunkMerger:
     """Per-pose results placed into whole-workspace arrays as the chunks arrive, in any order.
 
     Each chunk's arrays are copied into their pose slice of arrays allocated at
-    the first chunk, and ``all_meet`` (machines meeting the spec at every pose)
-    is folded by ``&`` into one array of machines, so the parent holds one copy
-    of the results plus the chunk in flight instead of every chunk and then
-    their concatenation (``N = 2^16``, 1000 poses: 500 chunks each returning
-    917,504 ``all_meet`` flags). Placement and ``&`` are exact, so the result is
-    bit-identical to concatenating the chunks in pose order.
+    the first chunk, and ``all_meet_bits`` (machines meeting the spec at every
+    pose of the chunk, ``np.packbits``) is folded by ``&`` into one array of
+    machines, so the parent holds one copy of the results plus the chunk in
+    flight instead of every chunk and then their concatenation (``N = 2^16``,
+    1000 poses: 1000 chunks each returning 917,504 flags in 114,688 bytes).
+    Placement and ``&`` are exact, so the result is bit-identical to
+    concatenating the chunks in pose order; :meth:`result` unpacks the flags
+    to ``all_meet`` (one bool per machine: ``n_rows`` of the parts).
     """
 
     def __init__(self, n_poses: int):
@@ -98,11 +100,11 @@ class ChunkMerger:
     def add(self, c: slice, part: dict) -> None:
         self.placed += c.stop - c.start
         for key, a in part.items():
-            if key == "all_meet":
+            if key in ("all_meet", "all_meet_bits"):  # bools (a checkpoint of an earlier version) or packed
                 if key in self.out:
                     self.out[key] &= a
                 else:
-                    self.out[key] = np.array(a, dtype=bool)
+                    self.out[key] = np.array(a, dtype=bool if key == "all_meet" else np.uint8)
             elif key == "sobol_conv":
                 conv = self.out.setdefault(key, {})
                 for n, arrays in a.items():
@@ -116,6 +118,9 @@ class ChunkMerger:
         if self.placed != self.n:  # pragma: no cover - the plan covers every pose exactly once
             raise RuntimeError(f"internal error: {self.placed} of {self.n} poses merged")
         out = dict(self.out)
+        if "all_meet_bits" in out:
+            flags = np.unpackbits(out.pop("all_meet_bits"), count=int(out["n_rows"][0])).astype(bool)
+            out["all_meet"] = flags & out["all_meet"] if "all_meet" in out else flags
         if "sobol_conv" in out:
             out["sobol_conv"] = {n: tuple(v[i] for i in range(len(v))) for n, v in out["sobol_conv"].items()}
         return out

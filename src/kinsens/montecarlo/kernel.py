@@ -154,7 +154,9 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
         for o, s in cfg.direction_spec_mm:
             meets &= np.abs(e[outs.index(o)]) <= s
         res["p_meet"] = meets.mean(axis=1)
-        res["all_meet"] = meets.all(axis=0)  # (n,) machines meeting the spec at every pose of the chunk
+        # machines meeting the spec at every pose of the chunk, 8 to a byte (np.packbits: the parent folds the
+        # bytes by &, exact; N = 2^16: 115 kB per chunk instead of 917 kB)
+        res["all_meet_bits"] = np.packbits(meets.all(axis=0))
         # the independent machines among the rows (Clopper-Pearson): the Saltelli design's base matrix A
         # (every (D+2)-th row, 2D+2 with second order); every row of a plain sample
         step = (2 * D + 2 if cfg.second_order else D + 2) if "sobol" in methods_X else 1
