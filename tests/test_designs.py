@@ -21,8 +21,9 @@ def test_saltelli_sample_is_salib_bit_for_bit(second, D, N, seed):
 
 
 @pytest.mark.parametrize("second", [False, True])
-def test_saltelli_sample_in_blocks_into_columns_is_salib_bit_for_bit(monkeypatch, second):
-    """Built and scaled a few base points at a time, straight into the active columns of a wider array."""
+def test_saltelli_sample_in_blocks_is_salib_bit_for_bit(monkeypatch, second):
+    """Built and scaled a few base points at a time; and the rows assembled from the scaled A and B
+    (SaltelliRows, what the Monte-Carlo workers keep), placed in the active columns of a wider array."""
     from kinsens.montecarlo import designs
 
     monkeypatch.setattr(designs, "_SALTELLI_BLOCK", 5)  # 64 base points: 13 blocks, the last one short
@@ -30,10 +31,19 @@ def test_saltelli_sample_in_blocks_into_columns_is_salib_bit_for_bit(monkeypatch
     problem = {"num_vars": D, "names": [f"s{j}" for j in range(D)], "dists": ["unif", "norm", "triang", "truncnorm"],
                "bounds": [[-0.1, 0.1], [0.0, 0.05], [-0.2, 0.3, 0.5], [-0.1, 0.1, 0.0, 0.03]]}
     ref = salib_sample.sample(dict(problem), N, calc_second_order=second, scramble=True, seed=11)
+    got = saltelli_sample(problem, N, calc_second_order=second, seed=11)
+    assert problem["sample_scaled"]
+    np.testing.assert_array_equal(got, ref)
+    from scipy.stats import qmc
+    from SALib.util import scale_samples
+
+    base = qmc.Sobol(d=2 * D, scramble=True, seed=11).random(N)
+    A, B = (scale_samples(np.ascontiguousarray(base[:, k]), dict(problem)) for k in (slice(0, D), slice(D, None)))
     cols = np.array([0, 2, 3, 5])
-    out = np.zeros((len(ref), 7))
-    got = saltelli_sample(problem, N, calc_second_order=second, seed=11, out=out, columns=cols)
-    assert got is out and problem["sample_scaled"]
-    np.testing.assert_array_equal(got[:, cols], ref)
-    assert not got[:, [1, 4, 6]].any()
-    np.testing.assert_array_equal(saltelli_sample(problem, N, calc_second_order=second, seed=11), ref)
+    rows = designs.SaltelliRows(A, B, np.eye(D, dtype=bool), second, 7, cols)
+    full = rows.full()
+    assert full.shape == (len(ref), 7) == rows.shape
+    assert full[:, cols].tobytes() == np.ascontiguousarray(ref).tobytes() and not full[:, [1, 4, 6]].any()
+    for max_rows in (1, 7, 100):  # whole base points per block, at least one
+        got = np.concatenate([b for _, _, b in rows.blocks(max_rows)])
+        assert got.tobytes() == full.tobytes()

@@ -15,10 +15,11 @@ that reports it, every ratio against a baseline of the same run.
   ``n_jobs=2``; the per-pose results bit-identical (asserted); the cluster's
   per-task overhead (trivial tasks through the same joblib backend).
 * ``projection`` -- from the per-core throughput of the chunk task, the pickled
-  bytes of one chunk result, the parent's merge and aggregation time per pose
-  and the per-task overhead measured by ``dask``: the wall time and network
-  traffic of a 10^4-pose, N = 2^18, 42-source study on 100 and 1,000 dask
-  cores, and its first bottleneck.
+  bytes of one task (the design's recipe; and with the arrays it carried
+  before) and of one chunk result, a worker's draw of the design, the parent's
+  merge and aggregation time per pose and the per-task overhead measured by
+  ``dask``: the wall time and network traffic of a 10^4-pose, N = 2^18,
+  42-source study on 100 and 1,000 dask cores, and its first bottleneck.
 """
 
 from __future__ import annotations
@@ -215,37 +216,62 @@ def case_dask(s, spec, ctx) -> dict:
 # --------------------------------------------------------------------------- #
 # projection
 # --------------------------------------------------------------------------- #
+def _pickled(obj) -> int:
+    return len(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+
+
 def case_projection(s, spec, ctx, dask_case: dict | None) -> dict:
-    from kinsens.montecarlo.designs import sample_methods
-    from kinsens.montecarlo.driver import ChunkMerger
+    from kinsens.gsa.sobol import draw_resample_index
+    from kinsens.montecarlo import designs
+    from kinsens.montecarlo.designs import DesignRecipe, ResampleRecipe, sample_methods
+    from kinsens.montecarlo.driver import CHUNK_FLOATS, ChunkMerger
     from kinsens.montecarlo.kernel import chunk_task
-    from kinsens.montecarlo.result import aggregate
+    from kinsens.montecarlo.result import aggregate, expand_sources
     from kinsens.pipeline import mc_config
     from kinsens.seeds import spawn, study_seeds
-    from kinsens.gsa.sobol import draw_resample_index
 
     mech, ws, tol = ctx.mechanism, ctx.workspace, ctx.tolerances
     n = s.scaling_samples[-1]
     cfg = replace(mc_config(spec, samples=n), convergence=False)
     seeds = study_seeds(spec.seed)
-    X = sample_methods(["sobol"], tol, cfg, seeds)
-    r_index = draw_resample_index(cfg.samples, cfg.bootstrap, seed=seeds["bootstrap"])
+    X = sample_methods(["sobol"], tol, cfg, seeds)  # a Design: what the tasks carry is its recipe
+    r_recipe = ResampleRecipe.of(cfg.samples, cfg.bootstrap, seeds["bootstrap"])
     active = tol.active
     D = int(active.sum())
     p = 8
     q = ws.q[:p]
     J = mech.jacobian("closed-loop", q)
     ps = spawn(seeds["pose"], p)
-    chunk_task(mech, "closed-loop", q[:1], J[:1], active, X, r_index, ps[:1], cfg, [])  # warm-up
+    # what one task of one pose pickles to (the projected chunks are one pose each): as the driver sends it
+    # now (the recipes), and with the sample matrix and the bootstrap indices themselves (before)
+    arrays = {"sobol": np.asarray(X["sobol"])}
+    r_index = draw_resample_index(cfg.samples, cfg.bootstrap, seed=seeds["bootstrap"])
+    task = (mech, "closed-loop", q[:1], J[:1], active, X, r_recipe, ps[:1], cfg, [])
+    task_bytes = _pickled(task)
+    task_bytes_arrays = _pickled(task[:5] + (arrays, r_index) + task[7:])
+    # a worker draws the design and the bootstrap indices once per study (best of repeats, a fresh draw each)
+    draws = []
+    for _ in range(max(2, s.repeats)):
+        designs._cached_design.cache_clear()
+        designs._cached_resample_index.cache_clear()
+        t0 = time.perf_counter()
+        X.sources()
+        designs.resample_index(r_recipe)
+        draws.append(time.perf_counter() - t0)
+    held = X.sources()["sobol"]
+    held_bytes = held.A.nbytes + held.B.nbytes + designs.resample_index(r_recipe).nbytes
+    chunk_task(mech, "closed-loop", q[:1], J[:1], active, X, r_recipe, ps[:1], cfg, [])  # warm-up
     times = []
     for _ in range(s.repeats):
         t0 = time.perf_counter()
-        part = chunk_task(mech, "closed-loop", q, J, active, X, r_index, ps, cfg, [])
+        part = chunk_task(mech, "closed-loop", q, J, active, X, r_recipe, ps, cfg, [])
         times.append(time.perf_counter() - t0)
-    rows = X["sobol"].shape[0]
+    rows = X.n_rows("sobol")
     rate = p * rows / min(times)  # row evaluations (FK + estimators) per second and core
-    blob = pickle.dumps(part, protocol=pickle.HIGHEST_PROTOCOL)
-    bytes_pose = len(blob) / p
+    flags = {k: part[k] for k in ("all_meet_bits",) if k in part}  # per chunk, ~rows / 8 bytes
+    per_pose = {k: v for k, v in part.items() if k not in flags}
+    bytes_pose = _pickled(per_pose) / p
+    bytes_flags = _pickled(flags) if flags else 0
     # parent: placing and aggregating a workspace of chunk results (per pose)
     reps = max(1, ws.n_poses // p)
     t0 = time.perf_counter()
@@ -254,8 +280,6 @@ def case_projection(s, spec, ctx, dask_case: dict | None) -> dict:
         m.add(slice(i * p, (i + 1) * p), part)
     pp = m.result()
     merge_pose = (time.perf_counter() - t0) / (reps * p)
-    from kinsens.montecarlo.result import expand_sources
-
     for key in list(pp):
         if key.endswith(("_S1", "_ST", "_conf")) and pp[key].ndim == 3:
             pp[key] = expand_sources(pp[key], active)
@@ -267,39 +291,55 @@ def case_projection(s, spec, ctx, dask_case: dict | None) -> dict:
     per_task = (dask_case or {}).get("values", {}).get("per_task_s")
     if per_task is None:
         per_task = 5e-3  # not measured in this run (case dask not run): a typical dask figure, flagged below
-    # the projected study: 42 sources, rows N (D + 2) per pose, one pose per chunk (2^21 floats / rows < 1)
+    # the projected study: 42 sources, rows N (D + 2) per pose, one pose per chunk (the memory bound)
     Dp = PROJ_SOURCES
     rows_p = PROJ_SAMPLES * (Dp + 2)
-    chunk_p = max(1, int(2**21 // rows_p))
+    chunk_p = max(1, int(CHUNK_FLOATS // rows_p))
     tasks = -(-PROJ_POSES // chunk_p)
     work = PROJ_POSES * rows_p
-    bytes_pose_p = bytes_pose * Dp / D  # the per-pose results are (outputs x sources x resamples) arrays
-    results_bytes = PROJ_POSES * bytes_pose_p
-    design_bytes = rows_p * Dp * 8  # the Saltelli design, float64, sent to every worker process
+    # per-pose results are (outputs x sources x resamples) arrays: scaled by the sources; the packed spec
+    # flags are one bit per machine of a chunk: scaled by the rows
+    bytes_pose_p = bytes_pose * Dp / D
+    results_bytes = PROJ_POSES * bytes_pose_p + tasks * bytes_flags * rows_p / rows
+    task_bytes_p = task_bytes * Dp / D  # the recipe (tolerances), the pose's Jacobian: at most ~ sources
+    design_bytes = rows_p * Dp * 8  # the Saltelli design, float64: what every task carried before
+    r_bytes = PROJ_SAMPLES * int(cfg.bootstrap) * 8  # and the bootstrap indices
+    draw_p = min(draws) * (PROJ_SAMPLES * Dp) / (n * D)  # a worker's draw: the base sequence and its scaling
+    worker_design_bytes = 2 * PROJ_SAMPLES * Dp * 8 + PROJ_SAMPLES * int(cfg.bootstrap) * 4  # A, B; int32 indices
     proj = {}
     for cores in PROJ_CORES:
         compute = work / (rate * cores)
         sched = tasks * per_task  # the scheduler handles the tasks one after the other
         merge = PROJ_POSES * merge_pose + results_bytes / PROJ_LINK_BPS
         agg = PROJ_POSES * agg_pose * Dp / D
-        broadcast = cores * design_bytes / PROJ_LINK_BPS  # the parent's link, if every worker gets its copy from it
+        traffic_tasks = tasks * task_bytes_p / PROJ_LINK_BPS
         parts = {"compute": compute, "scheduler": sched, "result_merging": merge, "parent_aggregation": agg,
-                 "design_broadcast": broadcast}
+                 "task_traffic": traffic_tasks, "worker_draw": draw_p}
         serial = {k: v for k, v in parts.items() if k != "compute"}
         first = max(serial, key=serial.get)
         proj[str(cores)] = {**{f"{k}_s": v for k, v in parts.items()},
-                            # merging streams with the tasks; the aggregation waits for the last one
-                            "wall_s": max(compute, sched, broadcast, merge) + agg,
-                            "traffic_bytes": results_bytes + cores * design_bytes,
+                            # merging streams with the tasks; every worker draws the design once at its start (in
+                            # parallel); the aggregation waits for the last task
+                            "wall_s": draw_p + max(compute, sched, traffic_tasks, merge) + agg,
+                            "traffic_bytes": results_bytes + tasks * task_bytes_p,
+                            # before: the design and the bootstrap indices with every task
+                            "design_broadcast_before_s": tasks * (design_bytes + r_bytes) / PROJ_LINK_BPS,
+                            "traffic_bytes_before": results_bytes + tasks * (task_bytes_p + design_bytes + r_bytes),
                             "first_bottleneck": first if serial[first] > 0.1 * compute else "compute"}
     return {"setup": {"measured_samples": n, "measured_poses_per_chunk": p, "measured_sources": D,
                       "projected_poses": PROJ_POSES, "projected_samples": PROJ_SAMPLES, "projected_sources": Dp,
                       "projected_rows_per_pose": rows_p, "projected_tasks": tasks, "link_gbit_s": PROJ_LINK_BPS * 8e-9,
                       "per_task_measured": dask_case is not None},
-            "figures": {"chunk_task": _stats(times, "s"), "chunk_result_bytes": _stats([len(blob)], "B")},
-            "values": {"rows_per_s_per_core": rate, "bytes_per_pose": bytes_pose, "merge_s_per_pose": merge_pose,
-                       "aggregate_s_per_pose": agg_pose, "per_task_s": per_task, "design_bytes": design_bytes,
-                       "results_bytes": results_bytes},
+            "figures": {"chunk_task": _stats(times, "s"), "chunk_result_bytes": _stats([_pickled(part)], "B"),
+                        "task_bytes": _stats([task_bytes], "B"), "task_bytes_with_arrays": _stats([task_bytes_arrays], "B"),
+                        "worker_draw": _stats(draws, "s")},
+            "values": {"rows_per_s_per_core": rate, "bytes_per_pose": bytes_pose, "flag_bytes_per_chunk": bytes_flags,
+                       "merge_s_per_pose": merge_pose, "aggregate_s_per_pose": agg_pose, "per_task_s": per_task,
+                       "task_bytes": task_bytes, "task_bytes_with_arrays": task_bytes_arrays,
+                       "projected_task_bytes": task_bytes_p, "design_bytes": design_bytes,
+                       "resample_index_bytes": r_bytes, "worker_design_bytes": worker_design_bytes,
+                       "measured_worker_design_bytes": held_bytes, "worker_draw_s": draw_p,
+                       "results_bytes": results_bytes, "parent_results_bytes": PROJ_POSES * bytes_pose_p},
             "projection": proj}
 
 
@@ -308,21 +348,34 @@ def projection_lines(c: dict) -> list[str]:
     v, st = c["values"], c["setup"]
     L = [f"Projected study: {st['projected_poses']:,} poses, N = 2^{int(np.log2(st['projected_samples']))}, "
          f"{st['projected_sources']} sources ({st['projected_rows_per_pose']:,} machines per pose, "
-         f"{st['projected_tasks']:,} chunk tasks), from this run's per-core throughput "
+         f"{st['projected_tasks']:,} chunk tasks of one pose), from this run's per-core throughput "
          f"({v['rows_per_s_per_core']:.3g} machine evaluations with their estimators per second), "
-         f"{v['bytes_per_pose']:.3g} pickled bytes per pose of chunk result (scaled by sources), "
+         f"{v['bytes_per_pose']:.3g} pickled bytes per pose of chunk result (scaled by sources) and "
+         f"{v['flag_bytes_per_chunk']:.3g} per chunk of packed spec flags (scaled by machines), "
          f"{v['merge_s_per_pose'] * 1e6:.3g} µs of merging and {v['aggregate_s_per_pose'] * 1e3:.3g} ms of "
          f"aggregation per pose in the parent, {v['per_task_s'] * 1e3:.3g} ms per dask task"
          + ("" if st["per_task_measured"] else " (not measured in this run: assumed)")
          + f", a {st['link_gbit_s']:.0f} Gbit/s link at the parent.", "",
-         "| cores | compute (s) | scheduler (s) | design broadcast (s) | result merging (s) | parent aggregation (s) "
-         "| wall (s) | traffic (GB) | first bottleneck |", "|---|---|---|---|---|---|---|---|---|"]
+         "| cores | compute (s) | scheduler (s) | task traffic (s) | worker draw (s) | result merging (s) "
+         "| parent aggregation (s) | wall (s) | traffic (GB) | first bottleneck |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
     for cores, p in c["projection"].items():
-        L.append(f"| {cores} | {p['compute_s']:.3g} | {p['scheduler_s']:.3g} | {p['design_broadcast_s']:.3g} | "
-                 f"{p['result_merging_s']:.3g} | {p['parent_aggregation_s']:.3g} | {p['wall_s']:.3g} | "
-                 f"{p['traffic_bytes'] / 1e9:.3g} | {p['first_bottleneck']} |")
-    L += ["", f"The design ({v['design_bytes'] / 1e9:.2f} GB of float64) goes to every worker process with the "
-          f"tasks; the per-pose results come back once ({v['results_bytes'] / 1e9:.2f} GB in all), are placed in "
-          "pose order as they arrive (exact copies, no arithmetic) and aggregated once in the parent, so the "
-          "result merging is not where the time goes and a tree reduction of it would not shorten the run."]
+        L.append(f"| {cores} | {p['compute_s']:.3g} | {p['scheduler_s']:.3g} | {p['task_traffic_s']:.3g} | "
+                 f"{p['worker_draw_s']:.3g} | {p['result_merging_s']:.3g} | {p['parent_aggregation_s']:.3g} | "
+                 f"{p['wall_s']:.3g} | {p['traffic_bytes'] / 1e9:.3g} | {p['first_bottleneck']} |")
+    p1 = c["projection"][max(c["projection"], key=int)]
+    first = p1["first_bottleneck"].replace("_", " ")
+    L += ["", f"A task carries the design's recipe (seed, tolerances, sizes), not the design: "
+          f"{v['task_bytes']:,} pickled bytes for a one-pose task here, against {v['task_bytes_with_arrays']:,} "
+          f"with the sample matrix and the bootstrap indices (at the projected size "
+          f"{(v['design_bytes'] + v['resample_index_bytes']) / 1e9:.2f} GB per task, "
+          f"{p1['design_broadcast_before_s']:.3g} s of the parent's link for the {st['projected_tasks']:,} tasks). "
+          f"Every worker draws the design once ({v['worker_draw_s']:.3g} s projected, in parallel) and keeps its "
+          f"two scaled base matrices and the bootstrap indices ({v['worker_design_bytes'] / 1e9:.2f} GB). "
+          f"The per-pose results come back once ({v['results_bytes'] / 1e9:.2f} GB in all, "
+          f"{v['parent_results_bytes'] / 1e9:.2f} GB kept by the parent), are placed in pose order as they arrive "
+          f"(exact copies, no arithmetic) and aggregated once in the parent. At {max(c['projection'], key=int)} "
+          f"cores the first bottleneck is now the {first}"
+          + (" (the tasks pass one at a time through the scheduler: fewer, larger tasks or a faster "
+             "scheduler shorten it)." if p1["first_bottleneck"] == "scheduler" else ".")]
     return L

@@ -1265,9 +1265,13 @@ def _case_scaling(s: BenchSettings, spec, ctx) -> dict:
         fn()
         pr.disable()
         total = time.perf_counter() - t0
-        rows = _profile_rows(pr, 10, by="cumtime_s", only=f"kinsens{os.sep}")
-        chunk = sum(r["cumtime_s"] for r in rows if r["function"].endswith("(_chunk_task)"))
-        sample = sum(r["cumtime_s"] for r in rows if r["function"].endswith("(sample_methods)"))
+        every = _profile_rows(pr, 10**6, by="cumtime_s", only=f"kinsens{os.sep}")
+        rows = every[:10]
+        chunk = sum(r["cumtime_s"] for r in every if r["function"].endswith("(chunk_task)"))
+        # the design's draw (once per process, inside its first chunk task; cached from the warm-up if the
+        # same study ran before in this process)
+        sample = sum(r["cumtime_s"] for r in every if r["function"].endswith(("(_cached_design)",
+                                                                             "(_cached_resample_index)")))
         serial = max(0.0, 1.0 - chunk / total)
         res["profile_kinsens"] = rows
         res["values"].update({"serial_fraction": serial, "sampling_fraction": sample / total,
@@ -1785,9 +1789,10 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt):
         v = sc["values"]
         if "amdahl_bound_2_workers" in v:
             why.append(f"Profile of the n_jobs = 1 run (below): {100 * v['serial_fraction']:.0f} % of its time is "
-                       f"outside the per-chunk tasks and stays serial in the parent with any n_jobs "
-                       f"({100 * v['sampling_fraction']:.0f} % is the Saltelli sampling, `sample_methods`), which "
-                       f"caps two workers at {v['amdahl_bound_2_workers']:.2f}× (Amdahl). Besides, the n_jobs = 1 "
+                       f"outside the per-chunk tasks and stays serial in the parent with any n_jobs, which "
+                       f"caps two workers at {v['amdahl_bound_2_workers']:.2f}× (Amdahl); the design's draw, which "
+                       f"every worker repeats in its first chunk task, is {100 * v['sampling_fraction']:.0f} %. "
+                       f"Besides, the n_jobs = 1 "
                        f"reference runs its bootstrap gemm with multi-threaded BLAS on both CPUs (stall ratio "
                        f"{stall:.1f}×: below 1 means the in-process gemm was faster than one thread).")
         if cap < 1.8:

@@ -90,8 +90,7 @@ class MCConfig:
 _SALTELLI_BLOCK = 4096
 
 
-def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int, out: np.ndarray | None = None,
-                    columns=None) -> np.ndarray:
+def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int) -> np.ndarray:
     """``SALib.sample.sobol.sample(problem, N, scramble=True, seed=seed)`` without its per-element Python loop.
 
     The same scrambled Sobol' base sequence (``scipy.stats.qmc.Sobol``, 2D
@@ -102,9 +101,9 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
     N = 4096, D = 42 under load).
 
     The rows are built and scaled :data:`_SALTELLI_BLOCK` base points at a time
-    (the scaling is per element: the same values) straight into ``out`` (its
-    ``columns``, default all), so the temporaries stay small next to the
-    design.
+    (the scaling is per element: the same values) straight into the result, so
+    the temporaries stay small next to the design. (The Monte-Carlo driver
+    keeps only the scaled base matrices: :class:`SaltelliRows`.)
 
     With ``groups`` in ``problem`` (first order only) the D mixes become one
     per group, "B's inputs of group k in A" (:func:`grouped_saltelli`).
@@ -120,9 +119,7 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
               else np.eye(D, dtype=bool))  # (mixes, D): which inputs each mix takes from the other matrix
     per = 2 + member.shape[0] * (2 if calc_second_order else 1)  # rows per base point
     base = qmc.Sobol(d=2 * D, scramble=True, seed=seed).random(N)
-    if out is None:
-        out = np.empty((N * per, D))
-    cols = slice(None) if columns is None else columns
+    out = np.empty((N * per, D))
     for b0 in range(0, N, _SALTELLI_BLOCK):
         b1 = min(N, b0 + _SALTELLI_BLOCK)
         A, B = base[b0:b1, None, :D], base[b0:b1, None, D:]
@@ -131,7 +128,7 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
             blocks.append(np.where(member[None], A, B))
         blocks.append(B)
         rows = scale_samples(np.concatenate(blocks, axis=1).reshape(-1, D), dict(problem))
-        out[b0 * per:b1 * per, cols] = rows
+        out[b0 * per:b1 * per] = rows
         del rows, blocks
     problem["sample_scaled"] = True  # as SALib's scale_samples marks the problem
     return out
