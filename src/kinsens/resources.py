@@ -4,9 +4,12 @@
 way the Monte-Carlo driver will run it (``montecarlo/driver.py`` and
 ``kernel.py``):
 
-* every method's design is drawn once in the parent: ``rows × n_sources``
-  float64 per design (Saltelli ``N (D + 2)`` rows, ``N (2D + 2)`` with second
-  order; Morris ``T (D + 1)``; eFAST ``max(N, 65) D``; delta ``N``);
+* every method's design is counted as drawn in the parent and in every loky
+  worker: ``rows × n_sources`` float64 per design (Saltelli ``N (D + 2)`` rows,
+  ``N (2D + 2)`` with second order; Morris ``T (D + 1)``; eFAST
+  ``max(N, 65) D``; delta ``N``) -- an upper bound, since a process keeps only
+  the Saltelli design's scaled base matrices (``2 N D``) and the parent none
+  when workers run the chunks (``kinsens.montecarlo.designs``);
 * poses are evaluated in chunks of ``chunk_poses`` (default at most ``2^20 // rows``,
   at least 1) poses; a chunk holds the errors ``(n_outputs, P, rows)``, the
   outputs with the norm ``(n_outputs + 1, P, rows)``, the linearised errors and
