@@ -13,9 +13,13 @@ from SALib.test_functions import Ishigami
 
 from kinsens.gsa import morris_indices
 from kinsens.gsa.morris import MorrisEstimate, morris_delta, salib_resample_index
+from kinsens.mechanisms import compiled as _compiled
 
 KEYS = ("mu", "mu_star", "sigma", "mu_star_conf")
 TOL = 1e-12
+#: the two bootstrap paths of mu_star_conf: the numba kernel and numpy's
+PATHS = [pytest.param(True, id="kernel", marks=pytest.mark.skipif(not _compiled.available(), reason="no numba")),
+         pytest.param(False, id="numpy")]
 
 
 def problem(D, bounds=None):
@@ -75,13 +79,14 @@ def assert_salib(est, prob, X, Y, seeds, sub=(), **kw):
 # --------------------------------------------------------------------------- #
 # equality with SALib
 # --------------------------------------------------------------------------- #
-def test_linear_model_equals_salib_and_analytic():
+@pytest.mark.parametrize("compiled", PATHS)
+def test_linear_model_equals_salib_and_analytic(compiled):
     D, T = 5, 20
     bounds = [[-0.1 * (j + 1), 0.2 * (j + 1)] for j in range(D)]
     X = design(D, T, num_levels=6, bounds=bounds)
     c = np.array([3.0, -2.0, 0.5, 0.0, -7.25])
     Y = (X @ c + 4.0)[None, :]
-    est = morris_indices(X, Y, num_levels=6, num_resamples=50, seed=11)
+    est = morris_indices(X, Y, num_levels=6, num_resamples=50, seed=11, compiled=compiled)
     assert_salib(est, problem(D, bounds), X, Y, 11, num_levels=6, num_resamples=50)
     width = np.array([b - a for a, b in bounds])
     # an effect is dy/dx times the width of the input's range, whatever the step sign
@@ -91,29 +96,33 @@ def test_linear_model_equals_salib_and_analytic():
     np.testing.assert_allclose(est.mu_star_conf[0], 0.0, atol=1e-12)
 
 
-def test_ishigami_equals_salib():
+@pytest.mark.parametrize("compiled", PATHS)
+def test_ishigami_equals_salib(compiled):
     prob = {"num_vars": 3, "names": ["x1", "x2", "x3"], "bounds": [[-np.pi, np.pi]] * 3}
     X = salib_sampler.sample(prob, 100, num_levels=4, seed=3)
     Y = Ishigami.evaluate(X)
     for seed in (0, 1, 2**31 + 5):
-        est = morris_indices(X, Y, num_levels=4, num_resamples=200, conf_level=0.9, seed=seed)
+        est = morris_indices(X, Y, num_levels=4, num_resamples=200, conf_level=0.9, seed=seed, compiled=compiled)
         assert est.mu_star.shape == (3,)
         worst = assert_salib(est, prob, X, Y, seed, num_levels=4, num_resamples=200, conf_level=0.9)
         # mu, mu_star, sigma are bit-for-bit SALib's on this machine (same numpy reductions, same layout)
         assert worst["mu"] == worst["mu_star"] == worst["sigma"] == 0.0
+        if compiled:  # the kernel: SALib's draws, gather and numpy's summation order (200 resamples: > 128)
+            assert worst["mu_star_conf"] == 0.0
     # the known screening: x1 and x3 interact (sigma large), x2 additive
     assert est.mu_star[1] > est.mu_star[0] > est.mu_star[2] * 0.5
 
 
+@pytest.mark.parametrize("compiled", PATHS)
 @pytest.mark.parametrize("D,T,levels", [(1, 6, 4), (4, 9, 4), (12, 32, 8)])
-def test_multi_output_several_leading_axes(D, T, levels):
+def test_multi_output_several_leading_axes(D, T, levels, compiled):
     X = design(D, T, num_levels=levels, seed=D)
     rng = np.random.default_rng(D)
     base = rng.normal(size=(2, 3, 4, 1))
     # outputs with structure: a nonlinear function of X plus noise, per leading index
     Y = base * np.sin(X @ rng.normal(size=D))[None, None, None] + rng.normal(size=(2, 3, 4, X.shape[0]))
     seeds = rng.integers(0, 2**32, size=(2, 3, 4))
-    est = morris_indices(X, Y, num_levels=levels, num_resamples=60, seed=seeds)
+    est = morris_indices(X, Y, num_levels=levels, num_resamples=60, seed=seeds, compiled=compiled)
     assert isinstance(est, MorrisEstimate)
     for k in KEYS:
         assert getattr(est, k).shape == (2, 3, 4, D)
@@ -121,10 +130,10 @@ def test_multi_output_several_leading_axes(D, T, levels):
     worst = assert_salib(est, problem(D), X, Y, seeds, num_levels=levels, num_resamples=60)
     print(f"\nD={D}: max relative error vs SALib " + ", ".join(f"{k} {v:.1e}" for k, v in worst.items()))
     # broadcast seeds (one per first axis), and one seed for all
-    est_b = morris_indices(X, Y, num_levels=levels, num_resamples=60, seed=seeds[:, :1, :1])
+    est_b = morris_indices(X, Y, num_levels=levels, num_resamples=60, seed=seeds[:, :1, :1], compiled=compiled)
     assert_salib(est_b, problem(D), X, Y, seeds[:, :1, :1], sub=np.s_[:, :2, :2], num_levels=levels,
                  num_resamples=60)
-    est_1 = morris_indices(X, Y, num_levels=levels, num_resamples=60, seed=42)
+    est_1 = morris_indices(X, Y, num_levels=levels, num_resamples=60, seed=42, compiled=compiled)
     assert_salib(est_1, problem(D), X, Y, 42, sub=np.s_[1:, 1:, 2:], num_levels=levels, num_resamples=60)
     for k in ("mu", "mu_star", "sigma"):  # the seed only enters the confidence
         assert np.array_equal(getattr(est_1, k), getattr(est, k))
@@ -153,19 +162,21 @@ def test_resamples_are_salib_draws():
     assert rel_err(est3.mu_star_conf[0], r3["mu_star_conf"], salib_scale(r3)) <= TOL
 
 
-def test_general_design_path_equals_salib():
+@pytest.mark.parametrize("compiled", PATHS)
+def test_general_design_path_equals_salib(compiled):
     """A design where an input never moves (zero-width range) takes SALib's einsum route."""
     D, T = 4, 12
     X = design(D, T, seed=5).copy()
     X[:, 2] = 0.3  # input 2 fixed: its effects are 0 in SALib
     rng = np.random.default_rng(1)
     Y = np.stack([np.cos(X @ rng.normal(size=D)) for _ in range(3)])
-    est = morris_indices(X, Y, num_resamples=40, seed=9)
+    est = morris_indices(X, Y, num_resamples=40, seed=9, compiled=compiled)
     assert_salib(est, problem(D), X, Y, 9, num_resamples=40)
     assert np.all(est.mu_star[:, 2] == 0)
 
 
-def test_constant_and_nonfinite_outputs_match_salib():
+@pytest.mark.parametrize("compiled", PATHS)
+def test_constant_and_nonfinite_outputs_match_salib(compiled):
     D, T = 3, 10
     X = design(D, T)
     rng = np.random.default_rng(2)
@@ -173,31 +184,91 @@ def test_constant_and_nonfinite_outputs_match_salib():
     Y[0] = 2.5  # constant: every statistic 0, as in SALib
     Y[1, 7] = np.nan  # one non-finite output: its trajectory's effects are NaN
     Y[2, 0] = np.inf
-    est = morris_indices(X, Y, num_resamples=30, seed=4)
+    est = morris_indices(X, Y, num_resamples=30, seed=4, compiled=compiled)
     for k in KEYS:
         assert np.all(getattr(est, k)[0] == 0.0)
     assert_salib(est, problem(D), X, Y, 4, num_resamples=30)
     assert np.isnan(est.mu_star[1]).all() and np.isnan(est.mu_star_conf[2]).all()
 
 
+@pytest.mark.skipif(not _compiled.available(), reason="no numba")
+@pytest.mark.parametrize("D,T,R", [(2, 3, 5), (3, 7, 130), (4, 13, 17), (2, 150, 300), (2, 260, 9)])
+def test_kernel_sizes_and_seeds_equal_salib_bit_for_bit(D, T, R):
+    """The kernel's branches: T < 8, T > 128 and R > 128 (numpy's pairwise summation beyond one block), an odd
+    number of draws per input (the spare 32-bit half carries over to the next input), a T that is not a power of
+    two, and seeds of one, two and three 32-bit words (SeedSequence's entropy)."""
+    X = design(D, T, seed=T)
+    rng = np.random.default_rng(T)
+    Y = np.stack([np.sin(X @ rng.normal(size=D)) * rng.uniform(0.5, 2.0) + X[:, 0] ** 2 for _ in range(4)])
+    seeds = np.array([0, 2**32 - 1, 2**32 + 7, 2**64 - 1], dtype=np.uint64)
+    est = morris_indices(X, Y, num_resamples=R, seed=seeds, compiled=True)
+    worst = assert_salib(est, problem(D), X, Y, seeds, num_resamples=R)
+    assert max(worst.values()) == 0.0, worst  # SALib's draws, gather and summation order: the same bits
+    big = 2**70 + 3  # a scalar seed beyond 64 bits (no array of those)
+    est = morris_indices(X, Y[:2], num_resamples=R, seed=big, compiled=True)
+    for k in range(2):
+        r = salib(problem(D), X, Y[k], num_resamples=R, seed=big)
+        assert np.array_equal(est.mu_star_conf[k], r["mu_star_conf"])
+
+
+@pytest.mark.skipif(not _compiled.available(), reason="no numba")
+def test_kernel_draws_equal_numpy_integers():
+    """The kernel's own SeedSequence, PCG64 and Lemire draws are Generator.integers', rejections included."""
+    from kinsens.gsa import morris as km
+
+    assert km._compiled() is not None
+    draws, _ = km._jitted()
+    seeds = (0, 1, 7, 99, 2**31 + 5, 2**32 - 1, 2**32, 2**40 + 3, 2**64 - 1, 2**64, 2**127 + 11, 2**200 + 1)
+    ent, n_ent = km._entropy_words(seeds)
+    assert list(n_ent) == [1, 1, 1, 1, 1, 1, 2, 2, 2, 3, 4, 7]
+    # 1.5e9 and 2**31 + 1 reject ~30 % and ~50 % of the 32-bit values
+    for T in (2, 3, 7, 32, 33, 1000, 100003, 1_500_000_000, 2**31 - 1, 2**31 + 1):
+        got = np.empty((len(seeds), 2049), dtype=np.uint64)
+        draws(ent, n_ent, T, got)
+        for s, row in zip(seeds, got):
+            assert np.array_equal(row, np.random.default_rng(s).integers(T, size=2049)), (s, T)
+
+
+def test_kernel_selection(monkeypatch):
+    """compiled=None follows KINSENS_NO_NUMBA; stateful seeds and T >= 2**31 take the numpy path."""
+    from kinsens.gsa import morris as km
+
+    assert km._use_kernel(False, [1], 10) is None
+    assert km._use_kernel(None, [np.random.default_rng(1)], 10) is None
+    monkeypatch.setenv("KINSENS_NO_NUMBA", "1")
+    assert km._use_kernel(None, [1], 10) is None
+    if _compiled.available():
+        assert km._use_kernel(True, [1, 2], 10) is km._compiled() is not None
+        assert km._use_kernel(True, [1], 2**31) is None
+        monkeypatch.delenv("KINSENS_NO_NUMBA")
+        assert km._use_kernel(None, [1], 10) is not None
+    X = design(3, 10)
+    Y = np.random.default_rng(0).normal(size=(2, X.shape[0]))
+    a, b = (morris_indices(X, Y, num_resamples=20, seed=[3, 4], compiled=c) for c in (None, False))
+    for k in KEYS:
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0, atol=TOL * float(np.abs(b.mu_star).max()))
+
+
 # --------------------------------------------------------------------------- #
 # batch invariance and determinism
 # --------------------------------------------------------------------------- #
-def test_batch_invariance_bit_identical():
+@pytest.mark.parametrize("compiled", PATHS)
+def test_batch_invariance_bit_identical(compiled):
     D, T = 6, 16
     X = design(D, T)
     rng = np.random.default_rng(3)
     Y = rng.normal(size=(150, X.shape[0])) * np.exp(rng.normal(size=(150, 1)))
     seeds = rng.integers(0, 1000, size=150) % 7  # several outputs per seed, as poses x outputs
-    full = morris_indices(X, Y, num_resamples=50, seed=seeds)
-    again = morris_indices(X, Y, num_resamples=50, seed=seeds)
+    full = morris_indices(X, Y, num_resamples=50, seed=seeds, compiled=compiled)
+    again = morris_indices(X, Y, num_resamples=50, seed=seeds, compiled=compiled)
     for k in KEYS:
         assert np.array_equal(getattr(full, k), getattr(again, k))
     for i in (0, 63, 64, 101, 149):
-        alone = morris_indices(X, Y[i], num_resamples=50, seed=int(seeds[i]))
+        alone = morris_indices(X, Y[i], num_resamples=50, seed=int(seeds[i]), compiled=compiled)
         for k in KEYS:
             assert np.array_equal(getattr(alone, k), getattr(full, k)[i]), (i, k)
-    part = morris_indices(X, Y[70:140].reshape(7, 10, -1), num_resamples=50, seed=seeds[70:140].reshape(7, 10))
+    part = morris_indices(X, Y[70:140].reshape(7, 10, -1), num_resamples=50, seed=seeds[70:140].reshape(7, 10),
+                          compiled=compiled)
     for k in KEYS:
         assert np.array_equal(getattr(part, k).reshape(70, D), getattr(full, k)[70:140])
 
@@ -233,7 +304,8 @@ def test_validation_messages():
     assert morris_delta(4) == 4 / 6
 
 
-def test_flagship_shape_equals_salib():
+@pytest.mark.parametrize("compiled", PATHS)
+def test_flagship_shape_equals_salib(compiled):
     """The flagship's layout: 105 poses x 3 outputs, D = 12, 32 trajectories, 100 resamples, a seed per pose.
 
     A nonlinear model with pose-dependent coefficients (an error norm among the
@@ -249,7 +321,7 @@ def test_flagship_shape_equals_salib():
     e = np.einsum("pkd,pnd->pkn", A, np.sin(W * X[None])) + 0.3 * np.einsum("pkd,nd->pkn", A, X) ** 2
     Y = np.concatenate([e, np.sqrt((e * e).sum(axis=1, keepdims=True))], axis=1)  # (P, 3, n_rows)
     seeds = rng.integers(0, 2**32, size=P)[:, None]
-    est = morris_indices(X, Y, num_resamples=R, seed=seeds)
+    est = morris_indices(X, Y, num_resamples=R, seed=seeds, compiled=compiled)
     assert est.output_shape == (P, 3)
     sub = np.arange(0, P, 7)
     worst = assert_salib(est, problem(D), X, Y, seeds, sub=(sub,), num_resamples=R)
@@ -280,16 +352,18 @@ def test_timing_vs_salib_printed():
         c0, w0 = time.process_time(), time.perf_counter()
         ref = [salib(prob, X, Y[k], num_resamples=R, seed=int(seeds[k])) for k in range(315)]
         c_salib, w_salib = time.process_time() - c0, time.perf_counter() - w0
-        c_best = w_best = np.inf
-        for _ in range(5):
-            c0, w0 = time.process_time(), time.perf_counter()
-            est = morris_indices(X, Y, num_resamples=R, seed=seeds)
-            c_best, w_best = min(c_best, time.process_time() - c0), min(w_best, time.perf_counter() - w0)
-        worst = max(rel_err(getattr(est, k)[o], ref[o][k], salib_scale(ref[o])) for k in KEYS for o in range(315))
-        assert worst <= TOL
-        lines.append(f"  {name}: SALib {c_salib / 315 * 1e3:.2f} ms CPU per output ({w_salib:.2f} s wall for 315), "
-                     f"vectorised {c_best * 1e3:.1f} ms CPU ({w_best * 1e3:.1f} ms wall): "
-                     f"{c_salib / c_best:.0f}x CPU, {w_salib / w_best:.0f}x wall; max error {worst:.1e}")
+        lines.append(f"  {name}: SALib {c_salib / 315 * 1e3:.2f} ms CPU per output ({w_salib:.2f} s wall for 315)")
+        for path in ([True] if _compiled.available() else []) + [False]:
+            morris_indices(X, Y[:1], num_resamples=R, seed=1, compiled=path)  # warm-up (kernel load)
+            c_best = w_best = np.inf
+            for _ in range(5):
+                c0, w0 = time.process_time(), time.perf_counter()
+                est = morris_indices(X, Y, num_resamples=R, seed=seeds, compiled=path)
+                c_best, w_best = min(c_best, time.process_time() - c0), min(w_best, time.perf_counter() - w0)
+            worst = max(rel_err(getattr(est, k)[o], ref[o][k], salib_scale(ref[o])) for k in KEYS for o in range(315))
+            assert worst <= TOL
+            lines.append(f"    {'kernel' if path else 'numpy '}: {c_best * 1e3:.1f} ms CPU ({w_best * 1e3:.1f} ms wall): "
+                         f"{c_salib / c_best:.0f}x CPU, {w_salib / w_best:.0f}x wall; max error {worst:.1e}")
     print("\nMorris, 315 outputs, D=12, T=32, R=100\n" + "\n".join(lines))
 
 
