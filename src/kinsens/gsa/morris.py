@@ -468,7 +468,7 @@ def _conf_kernel(a, ent, n_ent, order, starts, R, z, out):
     order (pairwise sum / R, squared deviations, pairwise sum / (R - 1),
     square root). Non-finite effects propagate as in SALib.
     """
-    n, D, T = a.shape
+    _, D, T = a.shape
     Tu = np.uint64(T)
     T8 = np.uint64(T - T % 8)
     thr = (_TWO32 - Tu) % Tu
