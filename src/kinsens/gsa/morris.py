@@ -561,20 +561,31 @@ def _jitted():
 
 @functools.lru_cache(maxsize=1)
 def _compiled():
-    """The compiled ``_conf_kernel``, or ``None`` if numba is missing or its draws differ from numpy's (checked once)."""
+    """The compiled ``_conf_kernel``, or ``None`` if numba is missing or its draws are not numpy's (checked once).
+
+    The check: half-widths of random values for seeds of one to four 32-bit
+    words against ``default_rng(seed).integers`` and numpy's mean and std (an
+    odd number of draws per input, so the spare half carries over); a changed
+    numpy stream moves them by far more than the ``1e-12`` allowed. One kernel
+    is loaded (~25 ms in a process where numba is loaded).
+    """
     from kinsens.mechanisms.compiled import available
 
     if sys.byteorder != "little" or not available():
         return None
-    draws, kernel = _jitted()
-    seeds = (0, 1, 12345, 2**32 - 1, 2**32, 2**63 + 5, 2**64 - 1, 2**100 + 7)
+    _, kernel = _jitted()
+    seeds, D, T, R = (0, 2**32 - 1, 2**64 - 1, 2**100 + 7), 2, 7, 5
+    a = np.random.default_rng(0).random((len(seeds), D, T))
     ent, n_ent = _entropy_words(seeds)
-    for T in (2, 7, 32, 1000, 1_500_000_000):  # the last one rejects ~30 % of the draws
-        got = np.empty((len(seeds), 1001), dtype=np.uint64)
-        draws(ent, n_ent, T, got)
-        ref = np.stack([np.random.default_rng(s).integers(T, size=1001) for s in seeds])
-        if not np.array_equal(got, ref):  # pragma: no cover - a numpy whose stream changed
-            return None
+    got = np.empty((len(seeds), D))
+    kernel(a, ent, n_ent, np.arange(len(seeds)), np.arange(len(seeds) + 1), R, 1.0, got)
+    ref = np.empty_like(got)
+    for i, seed in enumerate(seeds):
+        rng = np.random.default_rng(seed)
+        for j in range(D):
+            ref[i, j] = np.average(a[i, j][rng.integers(T, size=(R, T))], axis=1).std(ddof=1)
+    if not np.allclose(got, ref, rtol=1e-12, atol=0):  # pragma: no cover - a numpy whose stream changed
+        return None
     return kernel
 
 
