@@ -239,9 +239,17 @@ def test_warm_up_starts_the_workers_the_monte_carlo_then_uses(par2):
 
     from kinsens.montecarlo.workers import start_workers
 
+    from kinsens.montecarlo.designs import ResampleRecipe, sample_methods
+    from kinsens.montecarlo.driver import task_designs
+    from kinsens.seeds import study_seeds
+
     cfg = MCConfig(samples=32, n_jobs=2, backend="loky")
     q = par2.inverse(np.array([[0.0, 560.0]]))
-    pids = start_workers(par2, ("closed-loop", "chain-sum"), q, cfg).wait()
+    tol = tolerance_set(par2.sources, linear=0.1, angular=0.1)
+    seeds = study_seeds(5)
+    design = task_designs(["sobol", "morris"], tol, cfg, seeds, sample_methods(["sobol", "morris"], tol, cfg, seeds))[0]
+    pids = start_workers(par2, ("closed-loop", "chain-sum"), q, cfg, design,
+                         ResampleRecipe.of(32, 10, seeds["bootstrap"])).wait()
     assert len(set(pids)) == 2 and os.getpid() not in pids  # one task per worker
     with parallel_config(backend="loky", n_jobs=2):
         later = set(Parallel()(delayed(os.getpid)() for _ in range(8)))

@@ -764,7 +764,15 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
     if spec.methods and not light:  # the workers import and load their kernels while the parent goes on
         from kinsens.montecarlo.workers import start_workers
 
-        warm = start_workers(ctx.mechanism, spec.models, ctx.workspace.q, cfg)
+        from kinsens.montecarlo.designs import ResampleRecipe
+        from kinsens.montecarlo.driver import task_designs
+
+        ws = [m for m in spec.methods if m in WORKSPACE_METHODS]
+        seeds = study_seeds(spec.seed)  # the designs the workspace chunk tasks will carry, drawn in the warm-up
+        design = task_designs(ws, ctx.tolerances, cfg, seeds, sample_methods(ws, ctx.tolerances, cfg, seeds))[0] \
+            if ws else None
+        resamples = ResampleRecipe.of(cfg.samples, cfg.bootstrap, seeds["bootstrap"]) if "sobol" in ws else None
+        warm = start_workers(ctx.mechanism, spec.models, ctx.workspace.q, cfg, design, resamples)
     if spec.methods:
         ctx.mc_design_samples = min(spec.mc_samples, 512) if quick else spec.mc_samples
     with _Stage(timings, "deterministic", log, "the paper's indices"):

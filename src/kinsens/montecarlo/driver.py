@@ -48,7 +48,7 @@ from kinsens.montecarlo.result import (
 )
 from kinsens.seeds import spawn, study_seeds
 
-__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'run_monte_carlo']
+__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'run_monte_carlo', 'task_designs']
 
 # --------------------------------------------------------------------------- #
 # driver
@@ -150,7 +150,7 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
     return max(1, -(-n_poses // max(n_chunks, 1)))
 
 
-def _designs(methods, tolerances, config, seeds, samples):
+def task_designs(methods, tolerances, config, seeds, samples=None):
     """The designs the tasks carry, and their rows: a :class:`Design` (its recipe) unless ``samples`` are arrays.
 
     Without Sobol' the error statistics come from a plain random sample
@@ -202,7 +202,7 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     seeds = study_seeds(seed)
     active = tolerances.active
     D = int(active.sum())
-    X, rows_of = _designs(methods, tolerances, config, seeds, samples)
+    X, rows_of = task_designs(methods, tolerances, config, seeds, samples)
     # the tasks carry recipes (a few kB), not the sample matrices and the bootstrap indices: each process
     # draws those once, bit-identical to the parent's draw (kinsens.montecarlo.designs)
     r_index = ResampleRecipe.of(config.samples, config.bootstrap, seeds["bootstrap"]) if "sobol" in X else None

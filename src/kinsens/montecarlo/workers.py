@@ -20,8 +20,11 @@ __all__ = ["Warmup", "start_workers", "warm_worker"]
 HOLD_S = 0.2
 
 
-def warm_worker(mech, models, q) -> int:
-    """Import what a chunk task imports and run each model's kernel once at the pose ``q`` (1, n_joints).
+def warm_worker(mech, models, q, design=None, resamples=None) -> int:
+    """Import what a chunk task imports, run each model's kernel once at the pose ``q`` (1, n_joints), and
+    draw the study's ``design`` (a :class:`~kinsens.montecarlo.designs.Design`) and bootstrap ``resamples``
+    (a :class:`~kinsens.montecarlo.designs.ResampleRecipe`) into this process' cache, as the first chunk
+    would.
 
     Lasts at least :data:`HOLD_S` (an already warm worker waits), so that no
     worker takes two warm-up tasks while another takes none.
@@ -33,7 +36,13 @@ def warm_worker(mech, models, q) -> int:
     from kinsens._validation import z_quantile
     from kinsens.montecarlo import kernel  # noqa: F401 - the import is the point
 
+    from kinsens.montecarlo.designs import resample_index
+
     z_quantile(0.95)  # scipy.special
+    if design is not None:
+        design.sources()
+    if resamples is not None:
+        resample_index(resamples)
     dp = np.zeros((2, len(mech.source_names)))
     for model in models:
         mech.perturbed_position(model, q, dp)
@@ -52,7 +61,7 @@ class Warmup:
         return [] if out is None else list(out)
 
 
-def start_workers(mech, models, q, config) -> Warmup:
+def start_workers(mech, models, q, config, design=None, resamples=None) -> Warmup:
     """Start the workers of ``config`` (loky, more than one job) warming up; a no-op otherwise.
 
     The tasks are dispatched asynchronously (joblib's generator output); the
@@ -67,5 +76,5 @@ def start_workers(mech, models, q, config) -> Warmup:
         if n <= 1:
             return Warmup()
         gen = Parallel(return_as="generator_unordered")(
-            delayed(warm_worker)(mech, tuple(models), np.asarray(q[:1])) for _ in range(n))
+            delayed(warm_worker)(mech, tuple(models), np.asarray(q[:1]), design, resamples) for _ in range(n))
     return Warmup(gen)
