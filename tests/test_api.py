@@ -116,19 +116,24 @@ def test_a_monte_carlo_worker_loads_no_heavy_module(tmp_path):
 
     import numpy as np
 
-    from kinsens.gsa.sobol import draw_resample_index
     from kinsens.montecarlo.designs import MCConfig
     from kinsens.montecarlo.kernel import chunk_task
     from kinsens.seeds import spawn
 
+    from kinsens.montecarlo.designs import ResampleRecipe, sample_methods
+    from kinsens.montecarlo.driver import task_designs
+    from kinsens.seeds import study_seeds
+    from kinsens.study.tolerances import tolerance_set
+
     mech = PAR2()
     q = mech.inverse(np.array([[0.0, 560.0], [40.0, 520.0]]))
     D, N = len(mech.source_names), 32
-    X = {"sobol": np.random.default_rng(1).uniform(-0.01, 0.01, (N * (D + 2), D)),
-         "morris": np.random.default_rng(2).uniform(-0.01, 0.01, (4 * (D + 1), D))}
-    args = (mech, "closed-loop", q, mech.jacobian("closed-loop", q), np.ones(D, bool), X,
-            draw_resample_index(N, 10, seed=1), spawn(np.random.SeedSequence(3), len(q)),
-            MCConfig(samples=N, trajectories=4, bootstrap=10), [])
+    cfg = MCConfig(samples=N, trajectories=4, bootstrap=10)
+    tol, seeds = tolerance_set(mech.sources, linear=0.1, angular=0.1), study_seeds(3)
+    # what a local loky task carries: the drawn design (no sampler needed in the worker), the bootstrap recipe
+    X = task_designs(["sobol", "morris"], tol, cfg, seeds, sample_methods(["sobol", "morris"], tol, cfg, seeds))[0]
+    args = (mech, "closed-loop", q, mech.jacobian("closed-loop", q), tol.active, X.carrying_sources(),
+            ResampleRecipe.of(N, 10, seeds["bootstrap"]), spawn(np.random.SeedSequence(3), len(q)), cfg, [])
     (tmp_path / "task.pkl").write_bytes(pickle.dumps((chunk_task, args)))
     heavy = ("SALib", "scipy.stats", "pandas", "matplotlib", "dask")
     code = (f"import pickle, sys; f, a = pickle.load(open({str(tmp_path / 'task.pkl')!r}, 'rb')); r = f(*a); "

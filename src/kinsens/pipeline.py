@@ -770,7 +770,7 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
         ws = [m for m in spec.methods if m in WORKSPACE_METHODS]
         seeds = study_seeds(spec.seed)  # the designs the workspace chunk tasks will carry, drawn in the warm-up
         design = task_designs(ws, ctx.tolerances, cfg, seeds, sample_methods(ws, ctx.tolerances, cfg, seeds))[0] \
-            if ws else None
+            .carrying_sources() if ws else None
         resamples = ResampleRecipe.of(cfg.samples, cfg.bootstrap, seeds["bootstrap"]) if "sobol" in ws else None
         warm = start_workers(ctx.mechanism, spec.models, ctx.workspace.q, cfg, design, resamples)
     if spec.methods:

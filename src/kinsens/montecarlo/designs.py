@@ -339,11 +339,25 @@ def _cached_design(recipe: DesignRecipe) -> dict:
     return {m: recipe.source(m) for m in recipe.names}  # read-only: shared by every chunk of the process
 
 
+#: designs received already drawn (:meth:`Design.carrying_sources`): the last one, by recipe
+_RECEIVED: dict = {}
+
+
 def design_sources(recipe: DesignRecipe) -> dict:
     """``{name: DesignRecipe.source(name)}``, drawn once per process (the last recipe's are kept, read-only):
-    what the chunk tasks read the sample rows from (:func:`row_blocks`)."""
+    what the chunk tasks read the sample rows from (:func:`row_blocks`). A design received drawn is used as
+    it came."""
     with _LOCK:  # threads of one process draw it once
-        return _cached_design(recipe)
+        got = _RECEIVED.get(recipe)
+        return got if got is not None else _cached_design(recipe)
+
+
+def _received_design(recipe: DesignRecipe, sources: dict) -> Design:
+    """Unpickling a :meth:`Design.carrying_sources`: keep its drawn sources for this process' chunk tasks."""
+    with _LOCK:
+        _RECEIVED.clear()
+        _RECEIVED[recipe] = sources
+    return Design(recipe)
 
 
 def design_arrays(recipe: DesignRecipe) -> dict:
@@ -380,7 +394,23 @@ class Design(Mapping):
         return name in self.recipe.names
 
     def __reduce__(self):
+        if getattr(self, "_carry", False):
+            return (_received_design, (self.recipe, design_sources(self.recipe)))
         return (Design, (self.recipe,))
+
+    def carrying_sources(self) -> Design:
+        """This design, pickled with its drawn sources instead of the recipe alone.
+
+        For local worker processes: the Saltelli design's two base matrices
+        (2 N D floats, 0.8 MB for the flagship) and the small Morris design
+        travel with each task, so that a worker neither draws them nor imports
+        the samplers (scipy.stats and SALib, ~1 s per process); a cluster's
+        tasks carry the recipe (a few kB) and each worker draws once. The
+        arrays are the same either way (bit for bit).
+        """
+        d = Design(self.recipe)
+        d._carry = True
+        return d
 
     def __repr__(self):
         return f"Design({list(self.recipe.names)}, samples={self.recipe.samples})"

@@ -204,7 +204,10 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     D = int(active.sum())
     X, rows_of = task_designs(methods, tolerances, config, seeds, samples)
     # the tasks carry recipes (a few kB), not the sample matrices and the bootstrap indices: each process
-    # draws those once, bit-identical to the parent's draw (kinsens.montecarlo.designs)
+    # draws those once, bit-identical to the parent's draw (kinsens.montecarlo.designs); local loky workers
+    # receive the drawn design instead (its base matrices: no sampler to import in every worker)
+    if isinstance(X, Design) and config.backend == "loky":
+        X = X.carrying_sources()
     r_index = ResampleRecipe.of(config.samples, config.bootstrap, seeds["bootstrap"]) if "sobol" in X else None
     pose_seeds = spawn(seeds["pose"], len(q))
     J = mech.jacobian(model, q)

@@ -36,9 +36,14 @@ def warm_worker(mech, models, q, design=None, resamples=None) -> int:
     from kinsens._validation import z_quantile
     from kinsens.montecarlo import kernel  # noqa: F401 - the import is the point
 
+    from kinsens.gsa.morris import morris_indices
     from kinsens.montecarlo.designs import resample_index
 
     z_quantile(0.95)  # scipy.special
+    # Morris' compiled bootstrap (its first call loads the kernel and checks it once per process): two
+    # one-source trajectories
+    morris_indices(np.array([[0.0], [0.5], [0.5], [0.0]]), np.array([[0.0, 1.0, 2.0, 1.0]]), num_resamples=2,
+                   seed=np.array([1]))
     if design is not None:
         design.sources()
     if resamples is not None:

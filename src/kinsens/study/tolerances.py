@@ -18,7 +18,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
-import pandas as pd
 
 from kinsens._validation import check_choice, check_nonnegative, check_positive
 
@@ -146,7 +145,9 @@ class ToleranceSet:
                 X[:, j] = t.frozen().rvs(size=n, random_state=rng)
         return X
 
-    def to_frame(self) -> pd.DataFrame:
+    def to_frame(self):
+        import pandas as pd  # here only: a worker unpickling a tolerance set needs no pandas
+
         return pd.DataFrame(
             [(t.source, t.group, t.distribution, t.t_user, t.unit, t.k if t.distribution in ("normal", "truncnorm")
               else np.nan, t.std / _TO_INTERNAL[t.group]) for t in self.items],
