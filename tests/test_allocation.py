@@ -252,7 +252,7 @@ def test_allocation_figure_readable(small):
     """The allocation figure keeps the report's figure rules: no text below 9 pt where shown, no legend on data."""
     from kinsens.report import figures as plotting
 
-    from .test_report import _displayed_scale, _legend_hits, _small_texts
+    from .test_report import _displayed_scale, _layout_problems, _legend_hits, _small_texts
 
     jobs = plotting.allocation_figure_jobs(small)
     assert set(jobs) == {"fig_allocation"}
@@ -260,3 +260,4 @@ def test_allocation_figure_readable(small):
         fig = jobs["fig_allocation"]()
         assert not _small_texts(fig, _displayed_scale(fig))
         assert not _legend_hits(fig)
+        assert not _layout_problems(fig)

@@ -217,6 +217,9 @@ def test_study_api_gives_the_residual_indices_and_the_parallel_sweep(tmp_path):
     (ax,) = fig.axes
     labels = [t.get_text() for t in ax.get_yticklabels()]
     assert labels[-1] == NOISE and len(labels) == 13 and "closed-loop" in ax.get_title()
+    from .test_report import _layout_problems, _legend_hits
+
+    assert not _layout_problems(fig) and not _legend_hits(fig)
 
 
 def test_bad_calibration_input_is_one_study_error():

@@ -203,7 +203,7 @@ def test_verdict_in_plain_words_for_every_vital_source(cal):
 def test_calibration_figures_readable_and_true(cal):
     import matplotlib.text as mtext
 
-    from .test_report import _legend_hits
+    from .test_report import _layout_problems, _legend_hits
 
     ctx, _, _ = cal
     jobs = plotting.calibration_figure_jobs(ctx)
@@ -215,6 +215,7 @@ def test_calibration_figures_readable_and_true(cal):
                  if t.get_visible() and t.get_text().strip() and t.get_fontsize() < plotting.FONT - 1e-9]
         assert not small, (name, small[:5])
         assert not _legend_hits(fig), name  # no legend covers plotted data
+        assert not _layout_problems(fig), (name, _layout_problems(fig)[:5])  # nothing cut off or overlapping
         if name == "fig_calibration_spectrum":
             ax = fig.axes[0]
             assert ax.get_yscale() == "log"

@@ -426,12 +426,13 @@ def _small_texts(fig, scale, min_pt=9.0):
 
 def _legend_hits(fig):
     """(legend, artist) pairs where a legend box covers plotted data: a vertex of a data line (3 or more
-    vertices: reference lines such as axhline are not data), a scatter point, a bar, or an image."""
+    vertices: reference lines such as axhline are not data), a scatter point, a bar (a Rectangle patch or a
+    polygon of a PolyCollection), a filled polygon (a step histogram), or an image."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import PathCollection
-    from matplotlib.patches import Rectangle
+    from matplotlib.collections import PathCollection, PolyCollection
+    from matplotlib.patches import Polygon, Rectangle
 
-    canvas = FigureCanvasAgg(fig)
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
     canvas.draw()
     renderer = canvas.get_renderer()
     hits = []
@@ -451,16 +452,114 @@ def _legend_hits(fig):
                     d = col.get_offset_transform().transform(np.asarray(col.get_offsets(), dtype=float))
                     if ((d[:, 0] > box.x0) & (d[:, 0] < box.x1) & (d[:, 1] > box.y0) & (d[:, 1] < box.y1)).any():
                         hits.append((ax.get_title()[:30], "scatter", col.get_label()))
+                if isinstance(col, PolyCollection) and col.get_visible():  # bars drawn as one collection
+                    tr = col.get_transform()
+                    if any(tr.transform_path(p).get_extents().overlaps(box) for p in col.get_paths()):
+                        hits.append((ax.get_title()[:30], "bar", col.get_label()))
             for patch in ax.patches:
                 if isinstance(patch, Rectangle) and patch.get_visible() and patch.get_height() != 0 \
                         and patch.get_width() != 0 and patch.get_fill():
                     if patch.get_window_extent(renderer).overlaps(box):
                         hits.append((ax.get_title()[:30], "bar", patch.get_label()))
                         break
+                if isinstance(patch, Polygon) and patch.get_visible() and patch.get_fill():
+                    d = patch.get_transform().transform(patch.get_xy())
+                    if ((d[:, 0] > box.x0) & (d[:, 0] < box.x1) & (d[:, 1] > box.y0) & (d[:, 1] < box.y1)).any():
+                        hits.append((ax.get_title()[:30], "filled", patch.get_label()))
             for im in ax.images:
                 if im.get_window_extent(renderer).overlaps(box):
                     hits.append((ax.get_title()[:30], "image", ""))
     return hits
+
+
+def _all_axes(fig):
+    """Every axes of ``fig``, inset axes (colorbars) included."""
+    out, todo = [], list(fig.axes)
+    while todo:
+        a = todo.pop(0)
+        out.append(a)
+        todo += [c for c in getattr(a, "child_axes", []) if c not in out]
+    return out
+
+
+def _layout_problems(fig):
+    """Measured on the drawn figure: visible texts cut off by the figure's edge, and overlaps between the
+    decorations of different panels (tick labels, axis labels, titles, legends, inset colorbars), between a
+    panel's own labels (axis label on its tick labels, title on the tick labels), and with the figure's texts and
+    legends (suptitle, figure legend). Rotated tick labels of one axis may overlap each other (their boxes do)."""
+    import matplotlib.text as mtext
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    canvas.draw()
+    r = canvas.get_renderer()
+    W, H = fig.bbox.width, fig.bbox.height
+    shown = lambda t: t.get_visible() and t.get_text().strip()  # noqa: E731
+    drawn, ticklabels = set(), set()
+    boxes = []  # (owner, kind, bbox)
+    for k, a in enumerate(_all_axes(fig)):
+        for axis in (a.xaxis, a.yaxis):
+            for tick in axis.majorTicks + axis.minorTicks:
+                ticklabels.update((id(tick.label1), id(tick.label2)))
+            for tick in axis._update_ticks():  # the ticks inside the view: the ones drawn
+                drawn.update((id(tick.label1), id(tick.label2)))
+        if not (a.get_visible() and a.axison):
+            continue
+        boxes.append((k, "area", a.get_window_extent(r)))
+        if shown(a.title):
+            boxes.append((k, "title", a.title.get_window_extent(r)))
+        for axis, n in ((a.xaxis, "x"), (a.yaxis, "y")):
+            if not axis.get_visible():
+                continue
+            if shown(axis.label):
+                boxes.append((k, n + "label", axis.label.get_window_extent(r)))
+            boxes += [(k, n + "tick", t.get_window_extent(r)) for tick in axis._update_ticks()
+                      for t in (tick.label1, tick.label2) if shown(t)]
+            if shown(axis.offsetText):
+                boxes.append((k, n + "offset", axis.offsetText.get_window_extent(r)))
+        if a.get_legend() is not None and a.get_legend().get_visible():
+            boxes.append((k, "legend", a.get_legend().get_window_extent(r)))
+    boxes += [(-1 - k, "figtext", t.get_window_extent(r)) for k, t in enumerate(fig.texts) if shown(t)]
+    boxes += [(-100 - k, "figlegend", leg.get_window_extent(r)) for k, leg in enumerate(fig.legends)]
+    problems = []
+    for t in fig.findobj(mtext.Text):
+        if not shown(t) or (id(t) in ticklabels and id(t) not in drawn):
+            continue
+        b = t.get_window_extent(r)
+        if b.x0 < -1 or b.y0 < -1 or b.x1 > W + 1 or b.y1 > H + 1:
+            problems.append(("cut off", t.get_text()[:30]))
+    own = {frozenset(p) for p in (("xtick",), ("ytick",), ("xtick", "ytick"), ("area", "xtick"), ("area", "ytick"),
+                                  ("area", "xlabel"), ("area", "ylabel"), ("area", "title"), ("area", "legend"),
+                                  ("area", "xoffset"), ("area", "yoffset"))}
+    for i, (o1, k1, b1) in enumerate(boxes):
+        for o2, k2, b2 in boxes[i + 1:]:
+            if min(b1.x1, b2.x1) - max(b1.x0, b2.x0) <= 0.5 or min(b1.y1, b2.y1) - max(b1.y0, b2.y0) <= 0.5:
+                continue
+            if (o1 == o2 and frozenset((k1, k2)) in own) or k1 == k2 == "area":
+                continue
+            problems.append(("overlap", (o1, k1), (o2, k2)))
+    return problems
+
+
+def test_layout_check_sees_clipped_and_overlapping_texts():
+    """The layout check is not vacuous: a y label pushed into the neighbouring panel and a title cut off by the
+    figure's edge are found."""
+    fig, axes = plotting._subplots(1, 2, figsize=(4, 3))
+    axes[1].set_ylabel("a long label " * 3)
+    axes[1].yaxis.set_label_coords(-0.6, 0.5)
+    axes[0].set_title("a title much too long for this narrow figure, cut off at both of its edges")
+    probs = _layout_problems(fig)
+    assert any(p[0] == "cut off" for p in probs) and any(p[0] == "overlap" for p in probs), probs
+
+
+def test_no_figure_text_cut_off_or_overlapping(mc, det):
+    """The computed layouts (no tight_layout pass) leave every text inside the figure and no decoration on
+    another panel or on its own labels, for every figure kind."""
+    for ctx in (mc[0], det[0]):
+        with plotting.style():
+            for name, build in plotting.figure_jobs(ctx).items():
+                problems = _layout_problems(build())
+                assert not problems, (name, problems[:5])
 
 
 def test_no_figure_text_below_the_size_limit_and_no_legend_on_data(mc):
@@ -480,12 +579,142 @@ def test_no_figure_text_below_the_size_limit_and_no_legend_on_data(mc):
 
 
 def test_legend_check_sees_a_legend_on_data():
-    """The legend check is not vacuous: a legend drawn over the middle of a line is found."""
+    """The legend check is not vacuous: a legend drawn over the middle of a line, of bars drawn as one
+    collection (plotting._bars) or of a filled histogram is found."""
     fig, ax = plotting._subplots(figsize=(4, 3))
     x = np.linspace(0, 1, 50)
     ax.plot(x, np.full_like(x, 0.5), label="data")
     ax.legend(loc="center")
     assert _legend_hits(fig)
+    fig, ax = plotting._subplots(figsize=(4, 3))
+    plotting._bars(ax, np.arange(5), np.ones(5), 0.9, facecolor="C0", label="bars")
+    ax.legend(loc="center")
+    assert [h[1] for h in _legend_hits(fig)] == ["bar"]
+    fig, ax = plotting._subplots(figsize=(4, 3))
+    ax.hist(np.random.default_rng(0).normal(size=500), bins=20, histtype="stepfilled", label="hist")
+    ax.legend(loc="center")
+    assert [h[1] for h in _legend_hits(fig)] == ["filled"]
+
+
+def test_bars_draw_what_ax_bar_draws():
+    """plotting._bars (one PolyCollection) puts the bars where ax.bar / ax.barh put them: same corners, no bar
+    for NaN, the same data limits, the same error bars."""
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    def corners(boxes):
+        return sorted(tuple(np.sort(np.asarray(b), axis=0).ravel()) for b in boxes)
+
+    def segments(ax):
+        segs = [s for c in ax.collections if isinstance(c, LineCollection) and not isinstance(c, PolyCollection)
+                for s in c.get_segments() if len(s) and np.isfinite(s).all()]
+        return sorted(tuple(np.asarray(s).ravel()) for s in segs)
+
+    h = np.array([1.0, -2.0, np.nan, 0.5])
+    x = np.arange(4.0)
+    for horizontal in (False, True):
+        fig, (a, b) = plotting._subplots(1, 2, figsize=(6, 3))
+        (a.barh if horizontal else a.bar)(x, h, 0.4, **{"xerr" if horizontal else "yerr": np.full(4, 0.1)})
+        col = plotting._bars(b, x, h, 0.4, err=np.full(4, 0.1), horizontal=horizontal)
+        want = [p.get_bbox().get_points() for p in a.patches if np.isfinite(p.get_height() * p.get_width())]
+        np.testing.assert_allclose(corners(p.get_extents().get_points() for p in col.get_paths()), corners(want))
+        np.testing.assert_allclose(segments(b), segments(a))
+        np.testing.assert_allclose(np.sort(b.dataLim.get_points(), axis=0), np.sort(a.dataLim.get_points(), axis=0))
+        np.testing.assert_allclose(b.get_xlim() if horizontal else b.get_ylim(),
+                                   a.get_xlim() if horizontal else a.get_ylim())
+
+
+def _masked_wall(text: str) -> str:
+    return re.sub(r"wall time of the run(</td><td>| )[0-9.]+ s", r"wall time of the run\1T s", text)
+
+
+def test_figures_and_report_do_not_depend_on_n_jobs(mc, tmp_path):
+    """Written with n_jobs = 2 (the figures drawn by this process and a forked worker, while the CSVs and the
+    report are written), every figure, CSV and the report are the bytes of the n_jobs = 1 run (the report and
+    the summary but for the wall time they quote)."""
+    import copy
+    import dataclasses
+
+    from kinsens.pipeline import _figure_processes
+    from kinsens.resources import cpu_count
+
+    ctx, _ = mc
+    two = copy.copy(ctx)
+    two.mc_config = dataclasses.replace(ctx.mc_config, n_jobs=2)
+    two.timings, two.figure_files = dict(ctx.timings), {}
+    assert _figure_processes(two) == (min(2, cpu_count()) if plotting.fork_available() else 1)
+    out = two.write(tmp_path / "two")
+    assert two.figure_files == ctx.figure_files
+    names = sorted(p.name for p in ctx.out.iterdir() if p.suffix in (".png", ".csv", ".gz"))
+    assert names == sorted(p.name for p in out.iterdir() if p.suffix in (".png", ".csv", ".gz"))
+    for name in names:
+        assert (out / name).read_bytes() == (ctx.out / name).read_bytes(), name
+    for name in ("report.html", "summary.md"):
+        a, b = (ctx.out / name).read_text(encoding="utf-8"), (out / name).read_text(encoding="utf-8")
+        assert "wall time of the run" in a and _masked_wall(a) == _masked_wall(b), name
+
+
+def test_figure_workers_fail_loudly(mc, tmp_path, monkeypatch):
+    """A figure that raises is named in the error, whichever process draws it; a worker that dies or stops
+    reporting stops the rendering with an error (no hang), and no worker is left behind."""
+    import multiprocessing
+    import os
+    import time
+
+    if not plotting.fork_available():
+        pytest.skip("figures are rendered in this process without fork")
+    ctx, _ = mc
+    jobs = plotting.figure_jobs(ctx)
+    names = ["fig_sketch", "fig_G", "fig_precision_design"]  # fig_G, the dearest, is taken first
+    parent = os.getpid()
+
+    taken = tmp_path / "taken"
+
+    def in_worker():
+        """True in the forked worker, which says it took the figure (the parent waits for that)."""
+        if os.getpid() == parent:
+            return False
+        taken.write_text("1")
+        return True
+
+    def wait_for_worker():
+        t = time.perf_counter()
+        while not taken.exists() and time.perf_counter() - t < 60:
+            time.sleep(0.02)
+        taken.unlink()
+
+    def boom():
+        raise ValueError("no data for this figure")
+
+    def boom_in_worker():
+        if in_worker():
+            raise ValueError("no data for this figure")
+        return jobs["fig_G"]()
+
+    def die():
+        if in_worker():
+            os._exit(3)
+        return jobs["fig_G"]()
+
+    def hang():
+        if in_worker():
+            time.sleep(120)
+        return jobs["fig_G"]()
+
+    monkeypatch.setattr(plotting, "figure_jobs", lambda c: {**jobs, "fig_G": boom})
+    with pytest.raises(plotting.FigureError, match=r"Figure 'fig_G' could not be rendered.*no data for this"):
+        plotting.render_figures(ctx, names, tmp_path, n_jobs=2)
+    monkeypatch.setattr(plotting, "figure_jobs", lambda c: {**jobs, "fig_G": boom_in_worker})
+    with pytest.raises(plotting.FigureError, match=r"Figure 'fig_G' could not be rendered \(worker process\)"):
+        plotting.render_figures(ctx, names, tmp_path, n_jobs=2, meanwhile=wait_for_worker)
+    monkeypatch.setattr(plotting, "figure_jobs", lambda c: {**jobs, "fig_G": die})
+    with pytest.raises(plotting.FigureError, match=r"worker process died \(exit code 3\)"):
+        plotting.render_figures(ctx, names, tmp_path, n_jobs=2, meanwhile=wait_for_worker)
+    monkeypatch.setattr(plotting, "figure_jobs", lambda c: {**jobs, "fig_G": hang})
+    t0 = time.perf_counter()
+    with pytest.raises(plotting.FigureError, match=r"No figure was rendered for 2 s"):
+        plotting.render_figures(ctx, names, tmp_path, n_jobs=2, meanwhile=wait_for_worker, timeout_s=2)
+    assert time.perf_counter() - t0 < 60
+    assert not multiprocessing.active_children()
 
 
 def test_figures_are_2x_palette_pngs_shown_at_their_size(mc):

@@ -821,24 +821,23 @@ def _manifest(ctx: StudyResult) -> dict:
     }
 
 
-def _render_figures(ctx: StudyResult, folder: Path) -> None:
-    """Render every figure into ``folder``, in up to two worker processes.
+def _figure_processes(ctx: StudyResult) -> int:
+    """Processes rendering the figures: 1 with ``n_jobs = 1`` or without fork (not Linux), else up to the cores
+    (``n_jobs`` capped)."""
+    from kinsens.report.figures import fork_available
+    from kinsens.resources import cap_n_jobs
 
-    Figures are independent and matplotlib spends most of its time laying out
-    text, so rendering them in parallel halves this stage on two cores.
-    """
-    from joblib import Parallel, delayed
+    cfg = ctx.mc_config
+    return 1 if cfg is None or cfg.n_jobs == 1 or not fork_available() else cap_n_jobs(cfg.n_jobs, "loky")[0]
 
+
+def _render_figures(ctx: StudyResult, folder: Path, meanwhile=None) -> None:
+    """Render every figure into ``folder``: in this process and ``_figure_processes(ctx) - 1`` forked workers
+    (:func:`kinsens.report.figures.render_figures`); ``meanwhile`` runs here while the workers draw."""
     from kinsens.report.figures import figure_jobs, render_figures
 
     names = list(figure_jobs(ctx))
-    cfg = ctx.mc_config
-    n_jobs = 1 if cfg is None or cfg.n_jobs == 1 else min(2, os.cpu_count() or 1)
-    if n_jobs == 1:
-        render_figures(ctx, names, folder)
-    else:
-        groups = [names[i::n_jobs] for i in range(n_jobs)]
-        Parallel(n_jobs=n_jobs, backend="loky")(delayed(render_figures)(ctx, g, folder) for g in groups)
+    render_figures(ctx, names, folder, n_jobs=_figure_processes(ctx), meanwhile=meanwhile)
     for name in names:
         ctx.figure_files[name] = f"{name}.png"
 
@@ -850,21 +849,48 @@ def write_outputs(ctx: StudyResult, dest: OutputFolder, figures: bool = True, lo
     """
 
     def fill(tmp: Path) -> None:
-        for key, frame in ctx.frames.items():
-            # mtime 0: the gzip bytes depend on the table only
-            frame.to_csv(tmp / csv_name(key), index=False, float_format=CSV_FLOAT_FORMAT,
-                         compression={"method": "gzip", "mtime": 0} if key in COMPRESSED else None)
-        if figures:
-            with _Stage(ctx.timings, "figures", log) as stage:
-                _render_figures(ctx, tmp)
-                stage.what = f"{len(ctx.figure_files)} figures"
-        manifest = _manifest(ctx)
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))  # the report reads it
-        from kinsens.report.html import write_report
+        from kinsens.report.html import render_report
 
-        ctx.total_time_s = None  # write_report measures the run's one wall time (it quotes it)
-        with _Stage(ctx.timings, "report", log, "report.html, summary.md"):
-            ctx.summary_text = write_report(ctx, tmp)
+        def csvs():
+            for key, frame in ctx.frames.items():
+                # mtime 0: the gzip bytes depend on the table only
+                frame.to_csv(tmp / csv_name(key), index=False, float_format=CSV_FLOAT_FORMAT,
+                             compression={"method": "gzip", "mtime": 0} if key in COMPRESSED else None)
+
+        def write_manifest() -> dict:
+            manifest = _manifest(ctx)
+            (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))  # the report reads it
+            return manifest
+
+        pending = None
+        if figures and _figure_processes(ctx) > 1:
+            # while the figure workers draw, this process writes the CSVs and the manifest (which lists the
+            # figures) and renders the report; the figures' bytes are filled in once they are written
+            from kinsens.report.figures import figure_jobs
+
+            ctx.figure_files.update({name: f"{name}.png" for name in figure_jobs(ctx)})
+
+            def meanwhile():
+                nonlocal pending
+                csvs()
+                write_manifest()
+                ctx.total_time_s = None  # measured when the report is finished (it quotes it)
+                pending = render_report(ctx, tmp, figures_pending=True)
+
+            with _Stage(ctx.timings, "figures", log) as stage:
+                _render_figures(ctx, tmp, meanwhile=meanwhile)
+                stage.what = f"{len(ctx.figure_files)} figures; the CSVs and the report rendered meanwhile"
+        else:
+            csvs()
+            if figures:
+                with _Stage(ctx.timings, "figures", log) as stage:
+                    _render_figures(ctx, tmp)
+                    stage.what = f"{len(ctx.figure_files)} figures"
+        manifest = write_manifest()
+        ctx.total_time_s = None  # the report measures the run's one wall time (it quotes it)
+        with _Stage(ctx.timings, "report", log, "report.html, summary.md"
+                    + ("; figures filled in" if pending is not None else "")):
+            ctx.summary_text = (pending if pending is not None else render_report(ctx, tmp)).finish()
         manifest["stage_times_s"] = {k: round(v, 3) for k, v in ctx.timings.items()}
         manifest["total_time_s"] = ctx.total_time_s  # figures and report included; the number both quote
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))

@@ -3,9 +3,13 @@ returns the Figure, and never calls ``plt.show()``."""
 
 from __future__ import annotations
 
+import functools
+import math
+
 import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.collections import PatchCollection
 from matplotlib.patches import Rectangle
 
 from kinsens.compare.convergence import convergence_output, convergence_stability
@@ -37,13 +41,326 @@ MAX_WIDTH_IN = 11.0
 DPI = 2 * DISPLAY_DPI
 #: one style for every figure, set once per rendering (:func:`style`)
 STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10, "xtick.labelsize": FONT,
-         "ytick.labelsize": FONT, "legend.fontsize": FONT, "figure.titlesize": 11, "savefig.dpi": DPI}
+         "ytick.labelsize": FONT, "legend.fontsize": FONT, "figure.titlesize": 11, "savefig.dpi": DPI,
+         # titles at the top of their axes, not moved at draw time past top tick labels (there are none) by
+         # measuring every tick label again: :func:`_fit` makes room for them (and raises one above an offset text)
+         "axes.titley": 1.0,
+         # glyphs unhinted: at 2x the hinting bytecode costs ~10 % of the rendering and changes nothing visible
+         "text.hinting": "no_hinting"}
+
+
+def _figure(figsize=None) -> Figure:
+    """A Figure at :data:`DPI` on its own Agg canvas: it belongs to no backend or global state, and is laid
+    out and drawn by one renderer at the resolution it is saved at (:func:`save_png`)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = Figure(figsize=figsize, dpi=DPI)
+    FigureCanvasAgg(fig)
+    fig._kinsens_layout = True  # laid out by _fit
+    return fig
 
 
 def _subplots(*args, figsize=None, **kwargs):
-    """``plt.subplots`` without pyplot: a Figure that belongs to no backend or global state."""
-    fig = Figure(figsize=figsize)
+    """``plt.subplots`` without pyplot (:func:`_figure`)."""
+    fig = _figure(figsize)
     return fig, fig.subplots(*args, **kwargs)
+
+
+# --------------------------------------------------------------------------- #
+# layout: margins computed from the texts, one pass (no tight_layout draw pass)
+# --------------------------------------------------------------------------- #
+#: blank margin (in) at the figure edges and between the decorations of neighbouring panels
+LAYOUT_PAD = 0.1
+_PT = 1.0 / 72.0  # in per pt
+
+
+@functools.lru_cache(maxsize=8)
+def _metrics_renderer(dpi: float):
+    from matplotlib.backends.backend_agg import RendererAgg
+
+    return RendererAgg(8, 8, dpi)
+
+
+def _text_wh(s: str, prop, dpi: float) -> tuple[float, float]:
+    """Width and height (in) of the box matplotlib draws the text ``s`` in (one or more lines, unrotated)."""
+    return _text_wh_cached(s, prop, dpi, matplotlib.rcParams["text.hinting"],
+                           matplotlib.rcParams["text.hinting_factor"])
+
+
+@functools.lru_cache(maxsize=16384)
+def _text_wh_cached(s: str, prop, dpi: float, hinting, hinting_factor) -> tuple[float, float]:
+    from matplotlib import cbook
+
+    r = _metrics_renderer(dpi)
+
+    def m(line):
+        return r.get_text_width_height_descent(line, prop, ismath=cbook.is_math_text(line))
+
+    _, lp_h, lp_d = m("lp")
+    lines = s.split("\n")
+    w = max(m(line)[0] if line else 0.0 for line in lines)
+    h = max(m(lines[0])[1] if lines[0] else 0.0, lp_h)
+    for line in lines[1:]:
+        lh, ld = m(line)[1:] if line else (0.0, 0.0)
+        h += max((lp_h - lp_d) * 1.2, (lh - ld) * 1.2) + max(0.0, ld - lp_d)
+    return w / dpi, h / dpi
+
+
+def _box(text, s=None) -> tuple[float, float]:
+    """Width and height (in) of the (rotated) bounding box of a Text artist (or of the string ``s`` in its font)."""
+    s = text.get_text() if s is None else s
+    if not s:
+        return 0.0, 0.0
+    w, h = _text_wh(s, text.get_fontproperties(), text.get_figure(root=True).dpi)
+    a = math.radians(text.get_rotation())
+    c, n = abs(math.cos(a)), abs(math.sin(a))
+    return w * c + h * n, w * n + h * c
+
+
+def _wrap(text, width: float) -> None:
+    """Break ``text`` (a Text artist) at spaces into lines no wider than ``width`` (in), if it is wider."""
+    s = text.get_text()
+    if not s or "\n" in s or _box(text)[0] <= width:
+        return
+    lines, line = [], ""
+    for word in s.split(" "):
+        trial = f"{line} {word}" if line else word
+        if line and _box(text, trial)[0] > width:
+            lines.append(line)
+            line = word
+        else:
+            line = trial
+    text.set_text("\n".join(lines + [line]))
+
+
+def _drawn_ticks(axis):
+    """(position in axes fraction, label) of the tick labels ``axis`` will draw, major and minor."""
+    tr = axis.get_transform()
+    lo, hi = tr.transform(np.sort(axis.get_view_interval()))
+    span = hi - lo
+    out = []
+    for locs, fmt in ((axis.get_majorticklocs(), axis.get_major_formatter()),
+                      (axis.get_minorticklocs(), axis.get_minor_formatter())):
+        locs = np.asarray(locs, dtype=float)
+        t = tr.transform(locs) if len(locs) else locs
+        keep = (t >= lo - 1e-10 * abs(span)) & (t <= hi + 1e-10 * abs(span))
+        if not keep.any():
+            continue
+        labels = fmt.format_ticks(list(locs[keep]))
+        out += [((ti - lo) / span if span else 0.5, lab) for ti, lab in zip(t[keep], labels) if lab]
+    if axis.axes.xaxis is axis and axis.axes.xaxis_inverted() or axis.axes.yaxis is axis and axis.axes.yaxis_inverted():
+        out = [(1.0 - f, lab) for f, lab in out]
+    return out
+
+
+def _extents(ax, w, h) -> list:
+    """How far (in) the decorations of ``ax`` (tick labels, axis labels, title, legend, inset axes) reach beyond
+    its box of ``w`` x ``h`` in: [left, right, bottom, top]."""
+    ext = [0.0, 0.0, 0.0, 0.0]
+    offset_top = 0.0
+    if not ax.axison or not ax.get_visible():
+        return ext
+    for axis, vertical in ((ax.xaxis, False), (ax.yaxis, True)):
+        if not axis.get_visible():
+            continue
+        params = axis.get_tick_params()
+        sides = ("left", "right") if vertical else ("bottom", "top")
+        shown = [side for side in sides if params.get(f"label{side}", False)]
+        tick = axis.majorTicks[0]
+        off = (tick.get_tick_padding() + tick.get_pad()) * _PT
+        band = off if any(params.get(side, False) for side in sides) else 0.0
+        labels = _drawn_ticks(axis) if shown else []
+        label_band = 0.0
+        if labels:
+            lab = tick.label1
+            boxes = [(f, *_box(lab, t)) for f, t in labels]
+            depth = max((bw if vertical else bh) for _, bw, bh in boxes)
+            label_band = off + depth
+            ha = lab.get_ha()
+            for f, bw, bh in boxes:  # the end labels reach past the box
+                if vertical:
+                    ext[3] = max(ext[3], bh / 2 - (1 - f) * h)
+                    ext[2] = max(ext[2], bh / 2 - f * h)
+                else:
+                    left = {"center": bw / 2, "right": bw, "left": 0.0}.get(ha, bw)
+                    right = {"center": bw / 2, "left": bw, "right": 0.0}.get(ha, bw)
+                    ext[0] = max(ext[0], left - f * w)
+                    ext[1] = max(ext[1], right - (1 - f) * w)
+        offset = axis.get_major_formatter().get_offset() if labels else ""
+        label = axis.label
+        lab_w, lab_h = _box(label) if label.get_visible() and label.get_text() else (0.0, 0.0)
+        depth_label = (axis.labelpad * _PT + (lab_w if vertical else lab_h)) if lab_h else 0.0
+        for side in shown or sides[:1]:
+            k = {"left": 0, "right": 1, "bottom": 2, "top": 3}[side]
+            d = max(band, label_band)
+            if side == axis.get_label_position():
+                d += depth_label
+            ext[k] = max(ext[k], d)
+        if lab_h:  # the axis label just outside the tick labels, placed now (not measured again at draw)
+            beyond = (label_band + axis.labelpad * _PT) / (w if vertical else h)
+            side = axis.get_label_position()
+            where = {"left": (-beyond, 0.5), "right": (1 + beyond, 0.5), "bottom": (0.5, -beyond),
+                     "top": (0.5, 1 + beyond)}[side]
+            axis.set_label_coords(*where)
+        if offset:  # the y offset text sits above the axes (the title goes above it), the x one below
+            ow, oh = _box(axis.offsetText, offset)
+            if vertical:
+                offset_top = oh + 3 * _PT
+            else:
+                ext[2] = max(ext[2], label_band + oh + depth_label)
+    title_h = 0.0
+    for loc in ("center", "left", "right"):
+        text = ax.get_title(loc)
+        if text:
+            tw, th = _box(ax.title, text)
+            title_h = max(title_h, th)
+            if loc == "center":
+                ext[0] = max(ext[0], (tw - w) / 2)
+                ext[1] = max(ext[1], (tw - w) / 2)
+    if title_h:  # titles at a fixed height (STYLE's axes.titley: not moved at draw), above an offset text
+        ax.title.set_y(1.0 + offset_top / h)
+        ext[3] = max(ext[3], offset_top + matplotlib.rcParams["axes.titlepad"] * _PT + title_h)
+    ext[3] = max(ext[3], offset_top)
+    pos = ax.get_position()
+    for child in getattr(ax, "child_axes", []):  # inset axes (colorbars): their box and decorations
+        loc = child.get_axes_locator()
+        cb = loc(child, None) if loc is not None else child.get_position()  # in figure fraction, as drawn
+        x0, y0 = (cb.x0 - pos.x0) / pos.width, (cb.y0 - pos.y0) / pos.height
+        cw, ch = cb.width / pos.width, cb.height / pos.height
+        ce = _extents(child, cw * w, ch * h)
+        ext[0] = max(ext[0], -x0 * w + ce[0])
+        ext[1] = max(ext[1], (x0 + cw - 1) * w + ce[1])
+        ext[2] = max(ext[2], -y0 * h + ce[2])
+        ext[3] = max(ext[3], (y0 + ch - 1) * h + ce[3])
+    return ext
+
+
+def _fit(fig, top=(), gap=LAYOUT_PAD, pad=LAYOUT_PAD):
+    """Lay ``fig``'s grid of panels out so that every panel's decorations fit, the way ``tight_layout`` does
+    but computed from the texts (no draw pass): margins and gaps from the tick labels the axes will draw,
+    their labels, titles, inset axes (colorbars) and the legends outside the panels.
+
+    ``top``: figure-level artists stacked from the top edge down (a suptitle, a figure legend), in order.
+    A legend anchored below its panel is moved just under the panel's decorations; one anchored to the right
+    is kept there and made room for.
+    """
+    from matplotlib.legend import Legend
+
+    if not getattr(fig, "_kinsens_layout", False):  # a caller's figure (``ax`` given): matplotlib's layout
+        fig.tight_layout()
+        return
+    W, H = fig.get_size_inches()
+    dpi = fig.dpi
+    renderer = fig.canvas.get_renderer()
+    grid = [a for a in fig.axes if a.get_subplotspec() is not None]
+    if not grid:
+        return
+    nrows, ncols = grid[0].get_subplotspec().get_gridspec().get_geometry()
+    y = H - pad  # the top stack
+    for art in top:
+        if isinstance(art, Legend):
+            art.set_bbox_to_anchor((0.5, y / H), transform=fig.transFigure)
+            y = art.get_window_extent(renderer).y0 / dpi - gap / 2
+        else:
+            art.set_y(y / H)
+            art.set_verticalalignment("top")
+            y -= _box(art)[1] + gap / 2
+    top_used = H - pad - y
+    for a in grid:  # a title wider than the figure: on two or more lines
+        _wrap(a.title, W - 2 * pad)
+    below = {}
+    for a in grid:
+        leg = a.get_legend()
+        if leg is not None and leg.get_bbox_to_anchor().bounds != a.bbox.bounds:
+            anchor = a.transAxes.inverted().transform(leg.get_bbox_to_anchor().get_points())
+            if anchor[:, 1].max() < 0:
+                below[a] = leg
+    for _ in range(3):  # the tick locators and the legend anchors depend on the panel sizes
+        L, R, B, T = [0.0] * ncols, [0.0] * ncols, [0.0] * nrows, [0.0] * nrows
+        for a in grid:
+            if a.get_aspect() != "auto":
+                a.apply_aspect()  # the box (or the limits) as drawn
+            pos, slot = a.get_position(), a.get_position(original=True)
+            w, h = pos.width * W, pos.height * H
+            e = _extents(a, w, h)
+            leg = a.get_legend()
+            if a in below:
+                x = below[a].get_bbox_to_anchor().get_points()
+                fx = a.transAxes.inverted().transform(x)[:, 0].mean()
+                below[a].set_bbox_to_anchor((fx, -(e[2] + gap / 2) / h), transform=a.transAxes)
+            if leg is not None and leg.get_bbox_to_anchor().bounds != a.bbox.bounds:
+                lb, ab = leg.get_window_extent(renderer), a.bbox
+                e = [max(e[0], (ab.x0 - lb.x0) / dpi), max(e[1], (lb.x1 - ab.x1) / dpi),
+                     max(e[2], (ab.y0 - lb.y0) / dpi), max(e[3], (lb.y1 - ab.y1) / dpi)]
+            e = [e[0] - (pos.x0 - slot.x0) * W, e[1] - (slot.x1 - pos.x1) * W,  # reach beyond the slot
+                 e[2] - (pos.y0 - slot.y0) * H, e[3] - (slot.y1 - pos.y1) * H]
+            ss = a.get_subplotspec()
+            r0, r1 = ss.rowspan.start, ss.rowspan.stop - 1
+            c0, c1 = ss.colspan.start, ss.colspan.stop - 1
+            L[c0], R[c1] = max(L[c0], e[0]), max(R[c1], e[1])
+            T[r0], B[r1] = max(T[r0], e[3]), max(B[r1], e[2])
+        left, right = pad + L[0], pad + R[-1]
+        bottom, top_m = pad + B[-1], pad + top_used + T[0]
+        wgap = max([R[c] + L[c + 1] + gap for c in range(ncols - 1)], default=0.0)
+        hgap = max([B[r] + T[r + 1] + gap for r in range(nrows - 1)], default=0.0)
+        cell_w = max((W - left - right - (ncols - 1) * wgap) / ncols, 0.3)
+        cell_h = max((H - bottom - top_m - (nrows - 1) * hgap) / nrows, 0.3)
+        fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top_m / H,
+                            wspace=wgap / cell_w, hspace=hgap / cell_h)
+    for a in grid:
+        if a.get_aspect() != "auto":
+            a.apply_aspect()
+        _fix_ticks(a)
+
+
+def _fix_ticks(ax) -> None:
+    """Fix the major ticks of the linear axes of ``ax`` (and its inset axes) to those inside the view, now that
+    the layout (and so the locator's choice) is final: matplotlib creates a Tick (three lines, two texts) for
+    every location a locator returns, one step past each end included, and draws only those inside."""
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    for axis in (ax.xaxis, ax.yaxis):
+        loc = axis.get_major_locator()
+        if isinstance(loc, (FixedLocator, NullLocator)) or axis.get_scale() != "linear":
+            continue
+        lo, hi = sorted(axis.get_view_interval())
+        tol = 1e-10 * max(hi - lo, abs(hi), abs(lo), 1e-300)
+        locs = [x for x in axis.get_majorticklocs() if lo - tol <= x <= hi + tol]
+        axis.set_major_locator(FixedLocator(locs))
+    for child in getattr(ax, "child_axes", []):
+        _fix_ticks(child)
+
+
+def _bars(ax, pos, length, width, *, base=0.0, err=None, horizontal=False, capsize=0.0, error_kw=None,
+          label=None, **style):
+    """Bars centred at ``pos`` from ``base`` to ``base + length`` (NaN: no bar), as one PolyCollection, with
+    symmetric error bars ``err`` (black, as ``ax.bar``'s): the chart ``ax.bar`` / ``ax.barh`` draw, but one
+    artist instead of a Rectangle patch per bar (each of which updates the data limits when it is added).
+    ``style``: PolyCollection properties (``facecolor``, ``edgecolor``, ``linewidth``, ``alpha``)."""
+    from matplotlib.collections import PolyCollection
+
+    pos = np.asarray(pos, dtype=float)
+    base = np.broadcast_to(np.asarray(base, dtype=float), pos.shape)
+    end = base + np.asarray(length, dtype=float)
+    ok = np.isfinite(base) & np.isfinite(end)
+    lo, hi = pos - width / 2, pos + width / 2
+    verts = np.stack([np.c_[lo, base], np.c_[lo, end], np.c_[hi, end], np.c_[hi, base]], axis=1)[ok]
+    if horizontal:
+        verts = verts[..., ::-1]
+    n = len(pos)
+    style = {k: (v[ok] if isinstance(v, np.ndarray) and v.shape[:1] == (n,) else v) for k, v in style.items()}
+    col = PolyCollection(verts, label=label, **style)
+    (col.sticky_edges.x if horizontal else col.sticky_edges.y).extend(np.unique(base[ok]).tolist())
+    ax.add_collection(col, autolim=True)
+    if err is not None:
+        e = np.nan_to_num(np.asarray(err, dtype=float)[ok])
+        kw = {"fmt": "none", "ecolor": "k", "capsize": capsize, **(error_kw or {})}
+        if horizontal:
+            ax.errorbar(end[ok], pos[ok], xerr=e, **kw)
+        else:
+            ax.errorbar(pos[ok], end[ok], yerr=e, **kw)
+    ax.autoscale_view()
+    return col
 
 
 def index_bars(indices, which: str = "G"):
@@ -64,8 +381,8 @@ def index_bars(indices, which: str = "G"):
             xpos = np.arange(len(srcs))
             for m_i, m in enumerate(models):
                 vals = sub[sub["model"] == m].set_index("source").loc[srcs, which].to_numpy()
-                ax.bar(xpos + (m_i - (len(models) - 1) / 2) * width, vals, width, label=m,
-                       color=MODEL_COLORS.get(m))
+                _bars(ax, xpos + (m_i - (len(models) - 1) / 2) * width, vals, width, label=m,
+                      facecolor=MODEL_COLORS.get(m, "#555555"))
             ax.set_xticks(xpos, srcs, rotation=45)
             ax.axhline(0, color="k", lw=0.6)
             unit = unit_of(d, g) if which == "G" else f"({unit_of(d, g)})²"
@@ -73,8 +390,9 @@ def index_bars(indices, which: str = "G"):
             ax.set_ylabel(f"{which} [{unit}]")
             ax.grid(axis="y", alpha=0.3)
     axes[0, -1].legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bars
-    fig.suptitle(f"{'Workspace mean' if which == 'G' else 'Workspace variance'} of SI (eq. {23 if which == 'G' else 24})")
-    fig.tight_layout()
+    st = fig.suptitle(f"{'Workspace mean' if which == 'G' else 'Workspace variance'} of SI "
+                      f"(eq. {23 if which == 'G' else 24})")
+    _fit(fig, top=[st])
     return fig
 
 
@@ -95,7 +413,7 @@ def points_profile(points, evaluation: str = "deterministic"):
         ax.tick_params(axis="x", rotation=60)
         ax.grid(alpha=0.3)
     axes[0, -1].legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the data
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -116,7 +434,7 @@ def design_bars(design):
     ax.set_title("Precision design (paper Fig. 14)")
     ax.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bars
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -148,13 +466,18 @@ def si_map(result, workspace, direction: str | None = None):
         img = vals[:, j].reshape(nx, nz).T
         im = ax.imshow(img, extent=ext, aspect="auto", cmap="viridis")
         ax.set_title(f"{result.sources[j]} [{UNIT[result.groups[j]]}]", fontsize=FONT)
+        # every panel spans the same workspace: x ticks on the lowest panel of a column, z on the first column
+        if j + ncol < n:
+            ax.set_xticks([])
+        if j % ncol:
+            ax.set_yticks([])
         ax.tick_params(labelsize=FONT)
         ax.locator_params(axis="both", nbins=3)
-        cb = fig.colorbar(im, ax=ax, fraction=0.046)
+        cb = fig.colorbar(im, cax=ax.inset_axes([1.05, 0.0, 0.06, 1.0]))  # one scale per source
         cb.ax.tick_params(labelsize=FONT)
         cb.ax.locator_params(nbins=4)
-    fig.suptitle(f"{label} over the workspace ({result.model}); x [mm] across, z [mm] down", fontsize=FONT + 1)
-    fig.tight_layout()
+    st = fig.suptitle(f"{label} over the workspace ({result.model}); x [mm] across, z [mm] down", fontsize=FONT + 1)
+    _fit(fig, top=[st])
     return fig
 
 
@@ -215,21 +538,182 @@ def save_png(fig, path, dpi: int = DPI) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from PIL import Image
 
-    canvas = FigureCanvasAgg(fig)
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
     fig.set_dpi(dpi)
     canvas.draw()
-    rgb = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
-    img = rgb.convert("RGB").quantize(256, method=Image.Quantize.FASTOCTREE)
+    rgb = Image.frombytes("RGB", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBX")  # alpha dropped
+    img = rgb.quantize(256, method=Image.Quantize.FASTOCTREE)
     img.save(path, format="png", dpi=(dpi, dpi))
 
 
-def render_figures(ctx, names, folder, dpi: int = DPI) -> list:
-    """Build the figures ``names`` of ``ctx`` and save them as ``folder/<name>.png`` (:func:`save_png`)."""
+#: relative cost of a figure (CPU time of the flagship's, s, rounded), by file-stem prefix: the processes of
+#: :func:`render_figures` take the dearest first, so that the last figure taken is a cheap one
+FIGURE_COST = {"fig_SI_map": 1.0, "fig_rank_chart": 0.8, "fig_agreement": 0.8, "fig_sobol": 0.7,
+               "fig_error_histograms": 0.6, "fig_convergence": 0.5, "fig_G": 0.4, "fig_VG": 0.4}
+
+
+def _cost(name: str) -> float:
+    return max((c for p, c in FIGURE_COST.items() if name.startswith(p)), default=0.25)
+
+
+class FigureError(RuntimeError):
+    """A figure could not be rendered (in this process or in a worker process)."""
+
+
+def _render_one(jobs, name, folder, dpi) -> None:
+    fig = jobs[name]()
+    save_png(fig, f"{folder}/{name}.png", dpi)
+
+
+#: the figures of the rendering in progress, inherited by the forked workers: (jobs, names, folder, dpi, counter)
+_FORKED = None
+
+
+def _next(counter, n):
+    """The index of the next figure to render (shared by every process), or None when all are taken."""
+    with counter.get_lock():
+        i = counter.value
+        if i >= n:
+            return None
+        counter.value = i + 1
+        return i
+
+
+def _worker(conn) -> None:
+    """A forked worker: renders the next figure until none is left; reports each to the parent on ``conn``."""
+    import traceback
+
+    jobs, names, folder, dpi, counter = _FORKED
+    try:
+        with style():
+            while (i := _next(counter, len(names))) is not None:
+                try:
+                    _render_one(jobs, names[i], folder, dpi)
+                except BaseException as exc:  # reported to the parent, which raises it
+                    conn.send(("error", names[i], f"{type(exc).__name__}: {exc}", traceback.format_exc()))
+                    return
+                conn.send(("done", names[i], None, None))
+    finally:
+        conn.close()
+
+
+def fork_available() -> bool:
+    """Whether :func:`render_figures` can fork workers (Linux)."""
+    import multiprocessing
+    import sys
+
+    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+
+
+def render_figures(ctx, names, folder, dpi: int = DPI, *, n_jobs: int = 1, meanwhile=None,
+                   timeout_s: float = 600.0) -> list:
+    """Build the figures ``names`` of ``ctx`` and save them as ``folder/<name>.png`` (:func:`save_png`).
+
+    With ``n_jobs`` > 1 (Linux), ``n_jobs - 1`` worker processes are forked: they inherit the study and the
+    imported matplotlib (nothing is pickled or imported again), and every process, this one included, renders
+    the next figure not yet taken (dearest first, :data:`FIGURE_COST`) until none is left. A figure is drawn by
+    the same code whichever process draws it, so its bytes do not depend on ``n_jobs``. ``meanwhile`` (a
+    callable, e.g. writing the CSVs) runs in this process once the workers are started, before it renders.
+
+    A figure that fails, a worker that dies, or no worker reporting for ``timeout_s`` raises
+    :class:`FigureError` (the workers are stopped first); a failing figure's error names it.
+    """
+    names = list(names)
     jobs = figure_jobs(ctx)
-    with style():
-        for name in names:
-            save_png(jobs[name](), f"{folder}/{name}.png", dpi)
-    return list(names)
+    n_proc = max(1, min(int(n_jobs), len(names)))
+    if n_proc == 1 or not fork_available():
+        if meanwhile is not None:
+            meanwhile()
+        with style():
+            for name in names:
+                try:
+                    _render_one(jobs, name, folder, dpi)
+                except Exception as exc:
+                    raise FigureError(f"Figure '{name}' could not be rendered: {type(exc).__name__}: {exc}") from exc
+        return names
+    return _render_forked(jobs, names, folder, dpi, n_proc, meanwhile, timeout_s)
+
+
+def _render_forked(jobs, names, folder, dpi, n_proc, meanwhile, timeout_s) -> list:
+    import multiprocessing
+    import warnings
+    from multiprocessing.connection import wait
+
+    global _FORKED
+    mp = multiprocessing.get_context("fork")
+    order = sorted(names, key=lambda n: (-_cost(n), names.index(n)))
+    counter = mp.Value("i", 0)
+    _FORKED = (jobs, order, folder, dpi, counter)
+    procs, conns, done = [], {}, set()
+    try:
+        with warnings.catch_warnings():
+            # Python >= 3.12 warns about fork() in a process with threads (numba's, BLAS'): the workers run
+            # only this module's drawing code and exit without running the parent's atexit handlers
+            warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks", 
+                                    category=DeprecationWarning)
+            for _ in range(n_proc - 1):
+                recv, send = mp.Pipe(duplex=False)
+                p = mp.Process(target=_worker, args=(send,), daemon=True)
+                p.start()
+                send.close()
+                procs.append(p)
+                conns[recv] = p
+        if meanwhile is not None:
+            meanwhile()
+        pending = set(conns)
+
+        def collect(timeout):
+            """Read what the workers reported (waiting up to ``timeout`` s); raise on a failure."""
+            if not pending:
+                return
+            ready = wait(list(pending) + [p.sentinel for p in procs if p.is_alive() or p.exitcode], timeout)
+            if not ready and timeout:
+                raise FigureError(f"No figure was rendered for {timeout:g} s; the figure workers were stopped.")
+            for r in ready:
+                if r in pending:
+                    try:
+                        kind, name, msg, tb = r.recv()
+                    except EOFError:  # the worker exited: a clean exit closed its end after its last figure
+                        pending.discard(r)
+                        p = conns[r]
+                        p.join(timeout=5)
+                        if p.exitcode not in (0, None):
+                            raise FigureError(f"A figure worker process died (exit code {p.exitcode}); "
+                                              "no figure was lost silently: the run stops here.") from None
+                        continue
+                    if kind == "error":
+                        raise FigureError(f"Figure '{name}' could not be rendered (worker process): {msg}\n"
+                                          f"{tb}")
+                    done.add(name)
+            for p in procs:
+                if p.exitcode not in (0, None):
+                    raise FigureError(f"A figure worker process died (exit code {p.exitcode}); the run stops here.")
+
+        with style():
+            while (i := _next(counter, len(order))) is not None:
+                try:
+                    _render_one(jobs, order[i], folder, dpi)
+                except Exception as exc:
+                    raise FigureError(f"Figure '{order[i]}' could not be rendered: {type(exc).__name__}: "
+                                      f"{exc}") from exc
+                done.add(order[i])
+                collect(0)
+        while pending:
+            collect(timeout_s)
+        if done != set(names):  # every figure taken was reported; a guard, not an expected path
+            raise FigureError(f"Figures not rendered: {sorted(set(names) - done)}")
+        return names
+    finally:
+        _FORKED = None
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+                p.join()
+        for c in conns:
+            c.close()
 
 
 def sobol_bars(gsa, aggregation: str = "gamboa"):
@@ -247,17 +731,17 @@ def sobol_bars(gsa, aggregation: str = "gamboa"):
         xpos = np.arange(len(srcs))
         for c, (m, idx) in enumerate(combos):
             s = sub[(sub["model"] == m) & (sub["index"] == idx)].set_index("source").loc[srcs]
-            ax.bar(xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, yerr=s["conf"], capsize=2,
-                   color=MODEL_COLORS.get(m), alpha=1.0 if idx == "ST" else 0.55, label=f"{m} {idx}")
+            _bars(ax, xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, err=s["conf"], capsize=2,
+                  facecolor=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx == "ST" else 0.55, label=f"{m} {idx}")
         ax.set_xticks(xpos, srcs, rotation=45)
         ax.set_ylabel(f"Sobol index ({out})")
         ax.set_ylim(bottom=0)
         ax.grid(axis="y", alpha=0.3)
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=FONT, ncol=len(combos), loc="upper center", bbox_to_anchor=(0.5, 0.955))
-    fig.suptitle(f"Sobol indices of the exact error, workspace-aggregated ({aggregation}); bars: 95 % bootstrap "
-                 f"intervals", fontsize=FONT + 1)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.75 / fig.get_figheight()))
+    leg = fig.legend(handles, labels, fontsize=FONT, ncol=len(combos), loc="upper center")
+    st = fig.suptitle(f"Sobol indices of the exact error, workspace-aggregated ({aggregation}); bars: 95 % "
+                      f"bootstrap intervals", fontsize=FONT + 1)
+    _fit(fig, top=[st, leg])
     return fig
 
 
@@ -284,7 +768,7 @@ def dominant_map(results, workspace, output: str = "norm", index: str = "ST"):
         ax.set_title(f"{res.model}: argmax {index} of {output}", fontsize=FONT)
         ax.set_xlabel("x [mm]")
         ax.set_ylabel("z [mm] (down)")
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -309,8 +793,8 @@ def error_histograms(design_results, labels=None, spec_mm=None):
             exact, lin = smp["norm"][p], smp["linear_norm"][p]
             top = np.nanmax([np.nanmax(exact), lin.max()] + ([spec_mm] if spec_mm else []))
             bins = np.linspace(0, top * 1.02, 50)
-            ax.hist(exact[np.isfinite(exact)], bins=bins, alpha=0.6, color=MODEL_COLORS.get(res.model),
-                    label="exact FK")
+            ax.hist(exact[np.isfinite(exact)], bins=bins, histtype="stepfilled", alpha=0.6,
+                    color=MODEL_COLORS.get(res.model), label="exact FK")  # one polygon, not a patch per bin
             ax.hist(lin, bins=bins, histtype="step", color="k", label="linear ||J δP||")
             q = float(np.nanpercentile(exact, 95))
             ax.axvline(q, color="k", ls="--", lw=1.0, label=f"P95 {q:.3g} mm")
@@ -322,7 +806,7 @@ def error_histograms(design_results, labels=None, spec_mm=None):
             ax.set_ylabel("machines", fontsize=10)
             ax.tick_params(labelsize=9)
             ax.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bins
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -388,6 +872,7 @@ def rank_chart(ranking, ax=None):
         vmax = np.nanmax(vals) if np.isfinite(vals).any() else 1.0
         a.imshow(np.ma.masked_invalid(vals), cmap=cmap, vmin=1, vmax=max(vmax, 2), aspect="auto",
                  interpolation="nearest")
+        frames = []
         for i in range(len(srcs)):
             for j in range(len(methods)):
                 v = vals[i, j]
@@ -400,7 +885,8 @@ def rank_chart(ranking, ax=None):
                 a.text(j, i, f"{int(v)}{'=' if tied else ''}{'' if ok else '?'}", ha="center", va="center",
                        fontsize=9, color="white" if frac < 0.55 else "black", fontweight="bold" if ok else "normal")
                 if ok:  # resolved entries framed; unresolved ones carry the '?'
-                    a.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, lw=1.4, edgecolor="k"))
+                    frames.append(Rectangle((j - 0.5, i - 0.5), 1, 1))
+        a.add_collection(PatchCollection(frames, facecolor="none", edgecolor="k", linewidth=1.4), autolim=False)
         groups = list(order["group"])
         for i in range(1, len(groups)):
             if groups[i] != groups[i - 1]:
@@ -410,8 +896,8 @@ def rank_chart(ranking, ax=None):
         a.set_yticks(range(len(srcs)), [f"{s} ({g[:3]})" for s, g in zip(srcs, groups)], fontsize=9)
         a.set_title(f"{m}: rank (1 = most important; G/VG within the unit group, others over all sources; "
                     f"'=' tie, '?' not resolved)", fontsize=9)
-    if ax is None:  # room for the rotated method names between the panels (no tight_layout: many texts)
-        fig.subplots_adjust(hspace=1.6 / (0.34 * n_src + 1.6) + 0.12, left=0.12, right=0.98)
+    if ax is None:
+        _fit(fig)
     return fig
 
 
@@ -456,12 +942,12 @@ def agreement_heatmap(agreement, ax=None):
     labels = [f"{m} · {meth}" for m, meth in combos]
     ax.set_xticks(range(n), labels, rotation=60, ha="right", fontsize=FONT)
     ax.set_yticks(range(n), labels, fontsize=FONT)
-    cb = fig.colorbar(im, ax=ax, fraction=0.04)
+    cb = fig.colorbar(im, cax=ax.inset_axes([1.04, 0.0, 0.04, 1.0]))
     cb.set_label("Kendall τ (tau-b)", fontsize=FONT)
     cb.ax.tick_params(labelsize=FONT)
     ax.set_title("Agreement of the rankings: Kendall τ of every (model, method) pair", fontsize=FONT + 1)
     if own:
-        fig.tight_layout()
+        _fit(fig)
     return fig
 
 
@@ -490,12 +976,13 @@ def tornado(contributors, ax=None):
         if has_sobol:
             err = sub["sobol_ST_norm_conf"].to_numpy(dtype=float)
             total = float(np.nansum(sub["sobol_ST_norm"].to_numpy(dtype=float)))
-            a.barh(y + h / 2, sub["sobol_ST_norm"], h, xerr=np.nan_to_num(err), capsize=2,
-                   color=MODEL_COLORS.get(m, "#555555"),
-                   label=f"Sobol ST of the error norm (± half-width); sum {total:.2f}, not a share")
+            _bars(a, y + h / 2, sub["sobol_ST_norm"], h, err=np.nan_to_num(err), capsize=2, horizontal=True,
+                  facecolor=MODEL_COLORS.get(m, "#555555"),
+                  label=f"Sobol ST of the error norm (± half-width); sum {total:.2f}, not a share")
         lin_total = float(np.nansum(sub["linear"].to_numpy(dtype=float)))
-        a.barh(y - h / 2 if has_sobol else y, sub["linear"], h, color="#aaaaaa", edgecolor="k", lw=0.4,
-               label=f"linear share of the variance J²σ²/ΣJ²σ² (components); sum {lin_total:.2f}")
+        _bars(a, y - h / 2 if has_sobol else y, sub["linear"], h, horizontal=True, facecolor="#aaaaaa",
+              edgecolor="k", linewidth=0.4,
+              label=f"linear share of the variance J²σ²/ΣJ²σ² (components); sum {lin_total:.2f}")
         a.set_yticks(y, sub["source"], fontsize=9)
         a.tick_params(axis="x", labelsize=9)
         a.set_xlim(left=0)
@@ -506,7 +993,7 @@ def tornado(contributors, ax=None):
         a.set_title(f"{m}: contributors at the worst pose {sub['pose'].iloc[0]}", fontsize=9)
         a.legend(fontsize=FONT, loc="upper center", bbox_to_anchor=(0.5, -0.1 - 0.5 / (0.34 * n_src + 2.6)),
                  framealpha=0.9)
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -532,7 +1019,7 @@ def p95_map(review, workspace, ax=None):
         p95 = sub["p95_mm"].reindex(labels).to_numpy(dtype=float).reshape(X.shape)
         spec = float(sub["spec_mm"].iloc[0])
         im = a.pcolormesh(X, Z, p95, shading="nearest", cmap="magma_r")
-        fig.colorbar(im, ax=a, label="P95 error norm [mm]")
+        fig.colorbar(im, cax=a.inset_axes([1.04, 0.0, 0.05, 1.0]), label="P95 error norm [mm]")
         finite = p95[np.isfinite(p95)]
         if X.shape[0] > 1 and X.shape[1] > 1 and finite.size and finite.min() < spec < finite.max():
             cs = a.contour(X, Z, p95, levels=[spec], colors="cyan", linewidths=1.5)
@@ -552,7 +1039,7 @@ def p95_map(review, workspace, ax=None):
         a.set_ylabel("z [mm] (down)")
         if not a.yaxis_inverted():
             a.invert_yaxis()
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -610,7 +1097,7 @@ def convergence_plot(convergence, output=None, index="ST", k=None, ax=None, gsa=
         a.grid(alpha=0.3)
         a.legend(fontsize=FONT, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.2), columnspacing=0.8,
                  handlelength=1.2)
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -644,7 +1131,7 @@ def stack_plot(stack, spec_mm=None, ax=None):
         a.set_title(f"{m}: tolerance stacks over the workspace", fontsize=FONT + 1)
         a.grid(alpha=0.3)
         a.legend(fontsize=FONT, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -734,7 +1221,7 @@ def calibration_spectrum(spectrum, thresholds=None, ax=None):
     ax.set_title("Spectrum of the scaled identification Jacobian W J S", fontsize=FONT + 1)
     ax.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the spectrum
     if own:
-        fig.tight_layout()
+        _fit(fig)
     return fig
 
 
@@ -762,8 +1249,9 @@ def calibration_errors(calibration):
             if not len(row):
                 continue
             vals = np.array([float(row[s].iloc[0]) * factor for s in stats])
-            ax.bar(xpos + (c - (len(combos) - 1) / 2) * width, vals, width, color=MODEL_COLORS.get(m, "#555555"),
-                   alpha=1.0 if stage == "before" else 0.45, edgecolor="k", lw=0.4, label=f"{m} {stage}")
+            _bars(ax, xpos + (c - (len(combos) - 1) / 2) * width, vals, width,
+                  facecolor=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if stage == "before" else 0.45,
+                  edgecolor="k", linewidth=0.4, label=f"{m} {stage}")
         ax.set_yscale("log")
         vals = sub[list(stats)].to_numpy(dtype=float) * factor
         low = vals[np.isfinite(vals) & (vals > 0)]
@@ -775,8 +1263,8 @@ def calibration_errors(calibration):
         ax.grid(axis="y", alpha=0.3, which="both")
         ax.set_title(f"{g}: before / after calibration", fontsize=FONT + 1)
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=FONT, ncol=len(combos), loc="upper center", bbox_to_anchor=(0.5, 1.0))
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / fig.get_figheight()))
+    leg = fig.legend(handles, labels, fontsize=FONT, ncol=len(combos), loc="upper center")
+    _fit(fig, top=[leg])
     return fig
 
 
@@ -818,7 +1306,7 @@ def calibration_sweep_plot(sweep, stat="rms"):
         ax.set_title(f"{g}: residual vs poses and noise" + (f" ({' = '.join(models)})" if same and len(models) > 1
                                                              else ""), fontsize=FONT + 1)
         ax.legend(fontsize=FONT, loc="upper center", bbox_to_anchor=(0.5, -0.2))  # off the curves
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -845,9 +1333,10 @@ def calibration_gsa_plot(gsa, model=None, top=20):
         hidden = len(order) - min(top, len(order))
         y = np.arange(len(shown))[::-1]
         for k, (stage, alpha) in enumerate((("before", 1.0), ("after", 0.45))):
-            ax.barh(y + (0.2 if k == 0 else -0.2), v.loc[shown, stage].to_numpy(dtype=float), 0.4,
-                    xerr=c.loc[shown, stage].to_numpy(dtype=float), color=MODEL_COLORS.get(model, "#555555"),
-                    alpha=alpha, edgecolor="k", lw=0.4, error_kw={"lw": 0.8}, label=f"{stage} calibration")
+            _bars(ax, y + (0.2 if k == 0 else -0.2), v.loc[shown, stage].to_numpy(dtype=float), 0.4,
+                  err=c.loc[shown, stage].to_numpy(dtype=float), horizontal=True, error_kw={"lw": 0.8},
+                  facecolor=MODEL_COLORS.get(model, "#555555"), alpha=alpha, edgecolor="k", linewidth=0.4,
+                  label=f"{stage} calibration")
         ax.set_yticks(y, shown)
         ax.set_xlabel(f"ST of the {g} error norm (Gamboa over the workspace)", fontsize=FONT)
         ax.tick_params(labelsize=FONT)
@@ -856,7 +1345,7 @@ def calibration_gsa_plot(gsa, model=None, top=20):
         ax.set_title(f"{g}, {model}" + (f" (top {top}; {hidden} smaller not shown)" if hidden else ""),
                      fontsize=FONT + 1)
         ax.legend(fontsize=FONT, loc="best", framealpha=0.9)
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -888,7 +1377,8 @@ def allocation_bars(allocation, whatif, target_level=None):
     a = allocation[allocation["bound"] != "fixed"]
     f = a["factor"].to_numpy(dtype=float)
     x = np.arange(len(a))
-    ax.bar(x, f - 1.0, bottom=1.0, color=np.where(f < 1, "#b3261e", "#1e7b34"), edgecolor="k", lw=0.4)
+    _bars(ax, x, f - 1.0, 0.8, base=1.0, facecolor=np.where(f < 1, "#b3261e", "#1e7b34"), edgecolor="k",
+          linewidth=0.4)
     for xi, fi, b in zip(x, f, a["bound"]):
         if b in ("lower", "upper"):
             ax.annotate(b, (xi, fi), ha="center", va="bottom" if fi >= 1 else "top", fontsize=FONT)
@@ -920,7 +1410,7 @@ def allocation_bars(allocation, whatif, target_level=None):
     bx.tick_params(labelsize=FONT)
     bx.grid(alpha=0.3)
     bx.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -960,7 +1450,7 @@ def morris_plot(gsa, output: str = "norm"):
         a.set_ylabel(f"σ of '{output}' [mm]")
         a.set_title(f"{m}: Morris screening (dashed: σ = μ*)", fontsize=FONT + 1)
         a.grid(alpha=0.3)
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -980,8 +1470,8 @@ def efast_delta_bars(gsa, output: str = "norm"):
         width = 0.8 / len(combos)
         for c, (m, idx) in enumerate(combos):
             s = sub[(sub["model"] == m) & (sub["index"] == idx)].set_index("source").reindex(srcs)
-            a.bar(xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, yerr=s["conf"].fillna(0),
-                  capsize=2, color=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx != "S1" else 0.55,
+            _bars(a, xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, err=s["conf"].fillna(0),
+                  capsize=2, facecolor=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx != "S1" else 0.55,
                   label=f"{m} {'δ' if idx == 'delta' else idx}")
         a.set_xticks(xpos, srcs, rotation=45)
         a.set_ylabel(f"{'eFAST' if meth == 'efast' else 'delta'} index ({output})")
@@ -991,7 +1481,7 @@ def efast_delta_bars(gsa, output: str = "norm"):
                     f"the error '{output}', mean over the representative points; bars: 95 % bootstrap intervals",
                     fontsize=FONT + 1)
         a.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 
@@ -1073,7 +1563,7 @@ def mechanism_sketch(mech, workspace, points):
         a.set_title(f"{names[i]}–{names[j]} projection" + (", nominal machine at home" if segs else ""),
                     fontsize=FONT + 1)
     axes[0, 0].legend(fontsize=FONT, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
-    fig.tight_layout()
+    _fit(fig)
     return fig
 
 

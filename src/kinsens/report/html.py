@@ -374,11 +374,33 @@ def _png_size(raw: bytes) -> str:
     return f'width="{round(w * DISPLAY_DPI / DPI)}" height="{round(h * DISPLAY_DPI / DPI)}" '
 
 
-class _Doc:
-    """Collects the HTML and the CSV files its captions cite."""
+#: stands for a figure's ``width``/``height`` attributes and base64 data while it is being drawn
+_FIG = "\x00kinsens-figure:{}\x00"
 
-    def __init__(self, folder: Path, figures: dict):
-        self.folder, self.figures = folder, figures
+
+def _embed(page: str, folder: Path, names) -> str:
+    """``page`` with every deferred figure of ``names`` (file names in ``folder``) filled in."""
+    for name in names:
+        token = _FIG.format(name)
+        if token in page:
+            path = folder / name
+            if not path.is_file():
+                raise FileNotFoundError(f"The report shows figure {name}, which was not written into {folder}.")
+            raw = path.read_bytes()
+            page = page.replace(token, f'{_png_size(raw)}src="data:image/png;base64,'
+                                       f'{base64.b64encode(raw).decode("ascii")}"')
+    return page
+
+
+class _Doc:
+    """Collects the HTML and the CSV files its captions cite.
+
+    With ``defer``, a figure of ``figures`` is shown whether or not its file is written yet: its bytes are
+    filled in afterwards (:func:`_embed`), so that the report can be rendered while the figures are drawn.
+    """
+
+    def __init__(self, folder: Path, figures: dict, defer: bool = False):
+        self.folder, self.figures, self.defer = folder, figures, defer
         self.parts: list[str] = []
         self.cited: set[str] = set()
         self.shown: list[str] = []
@@ -408,12 +430,10 @@ class _Doc:
     def figure(self, key: str, caption: str | None = None) -> bool:
         """Embed ``key``'s PNG as a data URI; False (nothing added) when the study has no such figure."""
         name = self.figures.get(key)
-        if not name or not (self.folder / name).is_file():
+        if not name or not (self.defer or (self.folder / name).is_file()):
             return False
-        raw = (self.folder / name).read_bytes()
-        data = base64.b64encode(raw).decode("ascii")
         cap = caption if caption is not None else FIGURE_TEXT.get(key, "")
-        self.add(f'<figure class="fig"><img alt="{_e(key)}" {_png_size(raw)}src="data:image/png;base64,{data}">'
+        self.add(f'<figure class="fig"><img alt="{_e(key)}" {_FIG.format(name)}>'
                  f"<figcaption>{_e(cap)} File: {_e(name)}</figcaption></figure>")
         self.shown.append(key)
         return True
@@ -1122,9 +1142,9 @@ def _files(folder: Path, manifest: dict | None) -> list[str]:
     return sorted(names)
 
 
-def _render_html(ctx, folder: Path, manifest: dict | None) -> tuple[str, _Doc]:
+def _render_html(ctx, folder: Path, manifest: dict | None, defer: bool = False) -> tuple[str, _Doc]:
     spec, mech = ctx.spec, ctx.mechanism
-    d = _Doc(folder, dict(ctx.figure_files))
+    d = _Doc(folder, dict(ctx.figure_files), defer)
     d.add(f"<h1>kinsens report: {_e(spec.name)}</h1>")
     d.p(f"{_e(mech.describe())} · models {_e(', '.join(spec.models))} · study file <code>{_e(spec.path)}</code> · "
         f"seed {spec.seed}", "sub")
@@ -1270,24 +1290,50 @@ def write_report(ctx, folder: Path) -> str:
         The study folder. ``manifest.json`` is read for the versions when
         present.
     """
-    import time
+    return render_report(ctx, folder).finish()
 
+
+class PendingReport:
+    """``report.html`` and ``summary.md`` rendered but not written: :meth:`finish` fills in the figures still
+    being drawn (``render_report(..., figures_pending=True)``) and the run's wall time, and writes both."""
+
+    def __init__(self, ctx, folder: Path, page: str, text: str):
+        self.ctx, self.folder, self.page, self.text = ctx, folder, page, text
+
+    def finish(self) -> str:
+        """Write the two files (the figures must be written by now); return the summary (markdown)."""
+        import time
+
+        ctx = self.ctx
+        page = _embed(self.page, self.folder, dict(ctx.figure_files).values())
+        if getattr(ctx, "total_time_s", None) is None and getattr(ctx, "t0", 0.0):
+            # the run's wall time, measured now that everything but writing these two files is done; the
+            # pipeline writes the same number into manifest.json (total_time_s)
+            ctx.total_time_s = round(time.perf_counter() - ctx.t0, 3)
+        wall = _wall_text(ctx)
+        page, text = page.replace(_WALL, wall), self.text.replace(_WALL, wall)
+        (self.folder / "report.html").write_text(page, encoding="utf-8")
+        (self.folder / "summary.md").write_text(text, encoding="utf-8")
+        return text
+
+
+def render_report(ctx, folder: Path, *, figures_pending: bool = False) -> PendingReport:
+    """Render ``report.html`` and ``summary.md`` of ``ctx`` for ``folder`` (:class:`PendingReport`).
+
+    With ``figures_pending``, every figure of ``ctx.figure_files`` is shown whether or not it is written yet
+    (the pipeline renders the report while the figures are drawn; ``manifest.json``, which lists them, is
+    written first). Without, as :func:`write_report`: the figures present in ``folder`` are shown.
+    """
     folder = Path(folder)
     man_path = folder / "manifest.json"
     manifest = json.loads(man_path.read_text()) if man_path.is_file() else None
     if manifest is not None and manifest.get("total_time_s") is not None:  # a written run: quote its time
         ctx.total_time_s = manifest["total_time_s"]
-    page, _ = _render_html(ctx, folder, manifest)
+    page, _ = _render_html(ctx, folder, manifest, defer=figures_pending)
+    if not figures_pending:  # the figures present now, as they are
+        page = _embed(page, folder, dict(ctx.figure_files).values())
     text = summary_text(ctx, folder, manifest)
-    if getattr(ctx, "total_time_s", None) is None and getattr(ctx, "t0", 0.0):
-        # the run's wall time, measured now that everything but writing these two files is done; the
-        # pipeline writes the same number into manifest.json (total_time_s)
-        ctx.total_time_s = round(time.perf_counter() - ctx.t0, 3)
-    wall = _wall_text(ctx)
-    page, text = page.replace(_WALL, wall), text.replace(_WALL, wall)
-    (folder / "report.html").write_text(page, encoding="utf-8")
-    (folder / "summary.md").write_text(text, encoding="utf-8")
-    return text
+    return PendingReport(ctx, folder, page, text)
 
 
 # --------------------------------------------------------------------------- #
