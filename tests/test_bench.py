@@ -71,7 +71,8 @@ def test_quick_bench_runs_every_case(tmp_path):
     assert c["hexapod_study"]["values"]["study_s"] > 0 and c["hexapod_study"]["setup"]["poses"] == 100
     assert any(k.startswith("stage_") for k in c["hexapod_study"]["figures"])
     cal = c["calibration"]
-    assert cal["setup"]["machines"] == 512 and 27 <= cal["setup"]["base_parameters"] <= 30
+    assert cal["setup"]["machines"] == bench.bench_settings(True).calibration_machines
+    assert 27 <= cal["setup"]["base_parameters"] <= 30
     assert math.isfinite(cal["ratios"]["per_machine_loop_over_batched"])
     assert cal["values"]["position_rms_after_mm"] < cal["values"]["position_rms_before_mm"]
     assert c["morris"]["values"]["max_rel_diff"] <= 1e-12 and c["morris"]["ratios"]["vs_salib"] > 0

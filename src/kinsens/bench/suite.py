@@ -240,11 +240,12 @@ def bench_settings(quick: bool) -> BenchSettings:
     """The sizes of the full (``quick=False``) or the quick suite."""
     if quick:
         return BenchSettings(quick=True, repeats=3, fk_samples=256, fk_python_rows=100, fk_fsolve_rows=2,
-                             sobol_samples=256, sobol_salib_outputs=3, study_samples=256, study_quick=True,
-                             study_repeats=1, baseline_poses=8, scaling_samples=(128, 256, 512, 1024),
-                             speedup_repeats=2, memory_samples=2**10, memory_grid=(10, 10), probe_seconds=0.3,
+                             sobol_samples=256, sobol_salib_outputs=3, study_samples=64, study_quick=True,
+                             study_repeats=1, baseline_poses=4, scaling_samples=(32, 64, 128, 256),
+                             speedup_repeats=1, memory_samples=2**8, memory_grid=(5, 4), probe_seconds=0.1,
                              closure_samples=64, hexapod_poses=20, hexapod_samples=256, hexapod_fsolve_rows=1,
-                             hexapod_study_quick=True, hexapod_study_samples=64, calibration_machines=512, calibration_loop_machines=4)
+                             hexapod_study_quick=True, hexapod_study_samples=16, calibration_machines=128,
+                             calibration_loop_machines=2)
     return BenchSettings(quick=False, repeats=5, fk_samples=4096, fk_python_rows=1000, fk_fsolve_rows=10,
                          sobol_samples=4096, sobol_salib_outputs=6, study_samples=None, study_quick=False,
                          study_repeats=2, baseline_poses=15, scaling_samples=(2048, 4096, 8192, 16384),
@@ -1754,7 +1755,7 @@ def _notes_study(report, c, t, notes):
             f"**Target missed** ({_value_text(t['vs_salib@study'])} < 20×). Where the study's time goes "
             f"(stage wall times, medians): {split}; the baseline does only the Sobol Monte-Carlo job, without "
             f"the deterministic indices, the Monte-Carlo design review, Morris, the convergence study and the "
-            f"figures. " + ("In the quick suite (N = 256) these fixed costs dominate; the target is meant for "
+            f"figures. " + ("In the quick suite (N = 64) these fixed costs dominate; the target is meant for "
                             "the full N." if report["settings"]["quick"] else "")
             + (" In the profile, `time.sleep` is the parent waiting for its loky workers (the Monte-Carlo "
                "stage); the rest of the parent's time is mostly matplotlib (write_outputs draws the figures)."
@@ -1989,7 +1990,7 @@ def main_bench(quick: bool = False, out: Path = Path("reports/bench"), quiet: bo
     ----------
     quick : bool, default False
         The reduced suite (a few minutes; smaller N, fewer repeats, the
-        memory case at N = 2^10 x 100 poses, the hexapod study quick at N = 64). Its figures are for smoke
+        memory case at N = 2^8 x 20 poses, the hexapod study quick at N = 16). Its figures are for smoke
         testing, not for the targets.
     out : Path, default ``reports/bench``
         Output folder (created if needed; the two files are overwritten).
