@@ -46,15 +46,14 @@ def test_run_writes_nothing(study_file, tmp_path, monkeypatch):
     assert list(work.iterdir()) == [] and tree(tmp_path) == before
 
 
-def test_write_gives_the_cli_bytes(study_file, tmp_path):
+def test_write_gives_the_cli_bytes(study_file, tmp_path, mc_cli):
     result = kinsens.load_study(study_file).run(quick=True, n_jobs=1)
     a = result.write(tmp_path / "api", figures=False)
-    assert main(["run", str(study_file), "--out", str(tmp_path / "cli"), "--quick", "--n-jobs", "1", "--quiet",
-                 "--no-figures"]) == 0
+    cli = mc_cli.out  # `kinsens run --quick --n-jobs 1` of the same MC_STUDY (conftest)
     csvs = sorted(p.name for p in a.glob("*.csv*"))
-    assert csvs == sorted(p.name for p in (tmp_path / "cli").glob("*.csv*")) and "ranking.csv" in csvs
+    assert csvs == sorted(p.name for p in cli.glob("*.csv*")) and "ranking.csv" in csvs
     for name in csvs:  # same machine, same code path: the bytes are identical
-        assert (a / name).read_bytes() == (tmp_path / "cli" / name).read_bytes(), name
+        assert (a / name).read_bytes() == (cli / name).read_bytes(), name
 
 
 def test_study_from_python_objects_equals_the_file(tmp_path):

@@ -19,9 +19,8 @@ def study(tmp_path):
     return p
 
 
-def test_run_writes_every_output(study, tmp_path):
-    out = tmp_path / "out"
-    assert main(["run", str(study), "--out", str(out), "--quiet"]) == 0
+def test_run_writes_every_output(example_cli):
+    out = example_cli.out  # `kinsens run --quiet` of EXAMPLE (conftest)
     for f in ("indices.csv", "precision_design.csv", "points.csv", "manifest.json", "fig_G.png", "fig_VG.png",
               "fig_points_deterministic.png", "fig_precision_design.png", "fig_SI_map_chain-sum.png",
               "fig_SI_map_closed-loop.png"):
@@ -82,8 +81,8 @@ def _run(tmp_path, name, text, *extra):
     return out
 
 
-def test_monte_carlo_outputs_and_determinism(tmp_path):
-    a = _run(tmp_path, "a", MC_STUDY, "--n-jobs", "1")
+def test_monte_carlo_outputs_and_determinism(tmp_path, mc_cli):
+    a = mc_cli.out  # `kinsens run --quick --n-jobs 1` of MC_STUDY (conftest)
     for f in ("gsa.csv", "gsa_poses.csv.gz", "errors.csv", "convergence.csv", "fig_sobol.png",
               "fig_dominant_source.png", "fig_error_histograms.png"):
         assert (a / f).is_file(), f
@@ -95,8 +94,8 @@ def test_monte_carlo_outputs_and_determinism(tmp_path):
     pdes = pd.read_csv(a / "precision_design.csv")
     assert set(pdes["evaluation"]) == {"deterministic", "monte-carlo"}
     # same seed: identical results for n_jobs = 2 and another chunk size
-    b = _run(tmp_path, "b", MC_STUDY, "--n-jobs", "2", "--no-figures")
-    c = _run(tmp_path, "c", MC_STUDY + "\n[run]\nchunk_poses = 5\n", "--n-jobs", "2", "--no-figures")
+    b = _run(tmp_path, "b", MC_STUDY, "--quick", "--n-jobs", "2", "--no-figures")
+    c = _run(tmp_path, "c", MC_STUDY + "\n[run]\nchunk_poses = 5\n", "--quick", "--n-jobs", "2", "--no-figures")
     for f in ("gsa.csv", "gsa_poses.csv.gz", "errors.csv", "precision_design.csv"):
         assert (a / f).read_bytes() == (b / f).read_bytes() == (c / f).read_bytes(), f
 

@@ -3,8 +3,6 @@
 from kinsens.cli import main
 from kinsens.mechanisms import MECHANISMS, PAR2
 
-from .test_output import FAST
-
 
 def test_list_shows_models_and_output_groups_for_every_mechanism(capsys):
     assert main(["list"]) == 0
@@ -25,9 +23,6 @@ def test_list_survives_a_class_without_docstring(capsys, monkeypatch):
     assert "nodoc: NoDoc" in capsys.readouterr().out
 
 
-def test_run_prints_the_report_path(tmp_path, capsys):
-    p = tmp_path / "s.toml"
-    p.write_text(FAST)
-    out = tmp_path / "out"
-    assert main(["run", str(p), "--out", str(out), "--quiet"]) == 0
-    assert f"kinsens: wrote {out / 'report.html'}" in capsys.readouterr().err
+def test_run_prints_the_report_path(example_cli):
+    # `kinsens run --quiet` of test_study.EXAMPLE (conftest): the one line it prints names the report
+    assert f"kinsens: wrote {example_cli.out / 'report.html'}" in example_cli.stderr

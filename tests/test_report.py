@@ -17,10 +17,6 @@ from kinsens.report import figures as plotting
 from kinsens.report.html import GEOMETRY_NOTE, SECTIONS, _html_table, write_report
 from kinsens.study.spec import load_study
 
-from .test_cli import MC_STUDY
-from .test_study import EXAMPLE
-
-DET_STUDY = EXAMPLE.replace("grid = [15, 7]", "grid = [4, 3]")
 ARM_STUDY = """
 [study]
 name = "arm"
@@ -67,13 +63,15 @@ def _study(tmp_path_factory, name, text, figures=True):
 
 
 @pytest.fixture(scope="module")
-def mc(tmp_path_factory):
-    return _study(tmp_path_factory, "mc", MC_STUDY)
+def mc(mc_cli):
+    # `kinsens run --quick --n-jobs 1` of test_cli.MC_STUDY (conftest: shared with the CLI and progress tests)
+    return mc_cli.ctx, write_report(mc_cli.ctx, mc_cli.out)
 
 
 @pytest.fixture(scope="module")
-def det(tmp_path_factory):
-    return _study(tmp_path_factory, "det", DET_STUDY)
+def det(example_cli):
+    # `kinsens run --quiet` of test_study.EXAMPLE, deterministic only (conftest: shared with the CLI tests)
+    return example_cli.ctx, write_report(example_cli.ctx, example_cli.out)
 
 
 @pytest.fixture(scope="module")
