@@ -1,6 +1,7 @@
 """A killed run resumes from its checkpoints and gives byte-identical CSVs."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -8,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import kinsens
 from kinsens.montecarlo.checkpoint import plan_chunks
@@ -50,17 +52,33 @@ def test_resumed_api_run_is_bit_identical_for_another_chunk_size(tmp_path):
     assert not np.allclose(c.frames["gsa"]["value"].to_numpy(), clean.frames["gsa"]["value"].to_numpy())
 
 
-def test_sigkilled_cli_run_resumes_with_byte_identical_csvs(tmp_path):
-    study = tmp_path / "flag.toml"
-    study.write_text(FLAGSHIP.replace("grid = [15, 7]", "grid = [7, 4]") + "\n[run]\nchunk_poses = 3\n")
-    env = {**os.environ, "PYTHONHASHSEED": "0"}
-    clean, killed = tmp_path / "clean", tmp_path / "killed"
-    cmd = [sys.executable, "-m", "kinsens", "run", str(study), "--quick", "--no-figures", "--n-jobs", "1"]
+FLAG = FLAGSHIP.replace("grid = [15, 7]", "grid = [7, 4]") + "\n[run]\nchunk_poses = 3\n"
+ENV = {**os.environ, "PYTHONHASHSEED": "0"}
+
+
+def _flag_cmd(study):
+    return [sys.executable, "-m", "kinsens", "run", str(study), "--quick", "--no-figures", "--n-jobs", "1"]
+
+
+@pytest.fixture(scope="module")
+def flag_clean(tmp_path_factory):
+    """An uninterrupted CLI run of FLAG (its folder and wall time): the reference of the resume test, the previous
+    report of the SIGTERM test."""
+    d = tmp_path_factory.mktemp("flag_clean")
+    study, clean = d / "flag.toml", d / "clean"
+    study.write_text(FLAG)
     t0 = time.perf_counter()
-    subprocess.run(cmd + ["--out", str(clean), "--quiet"], check=True, env=env, capture_output=True)
-    t_clean = time.perf_counter() - t0
+    subprocess.run(_flag_cmd(study) + ["--out", str(clean), "--quiet"], check=True, env=ENV, capture_output=True)
+    return clean, time.perf_counter() - t0
+
+
+def test_sigkilled_cli_run_resumes_with_byte_identical_csvs(tmp_path, flag_clean):
+    study = tmp_path / "flag.toml"
+    study.write_text(FLAG)
+    (clean, t_clean), killed = flag_clean, tmp_path / "killed"
+    cmd = _flag_cmd(study)
     ck = checkpoint_folder(killed)
-    proc = subprocess.Popen(cmd + ["--out", str(killed), "--quiet"], env=env, start_new_session=True,
+    proc = subprocess.Popen(cmd + ["--out", str(killed), "--quiet"], env=ENV, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and (not ck.is_dir() or len(list(ck.glob("*.pkl"))) < 4):
@@ -70,7 +88,7 @@ def test_sigkilled_cli_run_resumes_with_byte_identical_csvs(tmp_path):
     n_saved = len(list(ck.glob("*.pkl")))
     assert n_saved >= 4 and not killed.exists()
     t0 = time.perf_counter()
-    r = subprocess.run(cmd[:-1] + ["2", "--out", str(killed)], env=env, capture_output=True, text=True)
+    r = subprocess.run(cmd[:-1] + ["2", "--out", str(killed)], env=ENV, capture_output=True, text=True)
     t_resumed = time.perf_counter() - t0
     assert r.returncode == 0, r.stderr
     assert "resumed:" in r.stderr and "Monte-Carlo pose ranges reused" in r.stderr
@@ -80,13 +98,12 @@ def test_sigkilled_cli_run_resumes_with_byte_identical_csvs(tmp_path):
     print(f"clean {t_clean:.1f} s, resumed {t_resumed:.1f} s with {n_saved} ranges reused")
 
 
-def test_sigterm_keeps_the_previous_report_and_the_checkpoints(tmp_path):
+def test_sigterm_keeps_the_previous_report_and_the_checkpoints(tmp_path, flag_clean):
     study = tmp_path / "flag.toml"
-    study.write_text(FLAGSHIP.replace("grid = [15, 7]", "grid = [7, 4]") + "\n[run]\nchunk_poses = 3\n")
+    study.write_text(FLAG)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "kinsens", "run", str(study), "--quick", "--no-figures", "--n-jobs", "1", "--out",
-           str(out), "--quiet"]
-    subprocess.run(cmd, check=True, capture_output=True)
+    cmd = _flag_cmd(study) + ["--out", str(out), "--quiet"]
+    shutil.copytree(flag_clean[0], out)  # the previous report: a completed run of the same study
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     ck = checkpoint_folder(out)
     proc = subprocess.Popen(cmd + ["--fresh"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
