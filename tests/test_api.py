@@ -16,38 +16,44 @@ from .test_cli import MC_STUDY
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture
-def study_file(tmp_path):
-    d = tmp_path / "studies"
-    d.mkdir()
-    p = d / "s.toml"
-    p.write_text(MC_STUDY)
-    return p
-
-
 def tree(root: Path) -> list:
     return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
 
 
-def test_run_writes_nothing(study_file, tmp_path, monkeypatch):
-    work = tmp_path / "work"
+@pytest.fixture(scope="module")
+def api_run(tmp_path_factory):
+    """``run(quick=True, n_jobs=1)`` of MC_STUDY from an empty working folder: (root, working folder, files under
+    root before the run, files after it, the working folder's contents after it, the result)."""
+    root = tmp_path_factory.mktemp("api_run")
+    (root / "studies").mkdir()
+    study = root / "studies" / "s.toml"
+    study.write_text(MC_STUDY)
+    work = root / "work"
     work.mkdir()
-    monkeypatch.chdir(work)
-    before = tree(tmp_path)
-    result = kinsens.load_study(study_file).run(quick=True, n_jobs=1)
-    assert list(work.iterdir()) == []
-    assert tree(tmp_path) == before
+    before = tree(root)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(work)
+        result = kinsens.load_study(study).run(quick=True, n_jobs=1)
+        in_work = list(work.iterdir())
+    return root, work, before, tree(root), in_work, result
+
+
+def test_run_writes_nothing(api_run, monkeypatch):
+    root, work, before, after, in_work, result = api_run
+    assert in_work == []
+    assert after == before
     assert {"indices", "gsa", "ranking", "verdict", "precision_design", "agreement"} <= set(result.frames)
     assert set(result.timings) >= {"prepare", "deterministic", "design", "monte_carlo", "compare"}
+    monkeypatch.chdir(work)
     figs = result.figures()
     from matplotlib.figure import Figure
 
     assert figs and all(isinstance(f, Figure) for f in figs.values())
-    assert list(work.iterdir()) == [] and tree(tmp_path) == before
+    assert list(work.iterdir()) == [] and tree(root) == before
 
 
-def test_write_gives_the_cli_bytes(study_file, tmp_path, mc_cli):
-    result = kinsens.load_study(study_file).run(quick=True, n_jobs=1)
+def test_write_gives_the_cli_bytes(api_run, tmp_path, mc_cli):
+    result = api_run[-1]  # the same run as test_run_writes_nothing's
     a = result.write(tmp_path / "api", figures=False)
     cli = mc_cli.out  # `kinsens run --quick --n-jobs 1` of the same MC_STUDY (conftest)
     csvs = sorted(p.name for p in a.glob("*.csv*"))
