@@ -356,3 +356,36 @@ def test_merger_folds_packed_spec_flags_exactly():
         assert "all_meet_bits" not in out and out["all_meet"].dtype == bool
         np.testing.assert_array_equal(out["all_meet"], flags.all(axis=0))
         np.testing.assert_array_equal(out["p_meet"], flags.mean(axis=1))
+
+
+def test_chunk_tasks_keep_temporaries_for_reuse_and_give_them_back_where_asked(monkeypatch):
+    """glibc's thresholds during a chunk task; a process started with MALLOC_TRIM_THRESHOLD_ (dask's workers)
+    gets its own back, and the freed memory trimmed, after each task."""
+    from kinsens.montecarlo import kernel
+
+    class Lib:
+        def __init__(self):
+            self.calls = []
+
+        def mallopt(self, k, v):
+            self.calls.append((k, v))
+            return 1
+
+        def malloc_trim(self, pad):
+            self.calls.append(("trim", pad))
+            return 1
+
+    lib = Lib()
+    monkeypatch.setattr(kernel, "_LIBC", lib)
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    with kernel.reused_temporaries():
+        pass
+    assert lib.calls == [(-3, 32 * 2**20), (-1, 64 * 2**20)]  # glibc's own adapted values; nothing to give back
+    lib.calls.clear()
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    with pytest.raises(RuntimeError), kernel.reused_temporaries():
+        raise RuntimeError  # restored on errors too
+    assert lib.calls == [(-3, 32 * 2**20), (-1, 64 * 2**20), (-1, 65536), (-3, 128 * 1024), ("trim", 0)]
+    monkeypatch.setattr(kernel, "_LIBC", None)  # not glibc: nothing
+    with kernel.reused_temporaries():
+        pass

@@ -150,6 +150,12 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
     return max(1, -(-n_poses // max(n_chunks, 1)))
 
 
+def _chunk_task(mech, model, poses, active, X, r_index, config, conv_sizes):
+    """:func:`~kinsens.montecarlo.kernel.chunk_task` of ``poses = (q, J, pose_seeds)`` (a chunk's own arguments)."""
+    q, J, pose_seeds = poses
+    return chunk_task(mech, model, q, J, active, X, r_index, pose_seeds, config, conv_sizes)
+
+
 def _designs(methods, tolerances, config, seeds, samples):
     """The designs the tasks carry, and their rows: a :class:`Design` (its recipe) unless ``samples`` are arrays.
 
@@ -226,7 +232,9 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     if checkpoint is not None:
         checkpoint.total += len(plan)
         checkpoint.reused += len(plan) - len(todo)
-    tasks = (delayed(chunk_task)(mech, model, q[c], J[c], active, X, r_index, pose_seeds[c], config, conv_sizes)
+    # the chunk's own poses, Jacobians and seeds travel together in one tuple: joblib's dask backend scatters
+    # every weakref-able argument over 1 kB (a round trip through the scheduler each) but sends a tuple inline
+    tasks = (delayed(_chunk_task)(mech, model, (q[c], J[c], pose_seeds[c]), active, X, r_index, config, conv_sizes)
              for c in todo)
     merged = ChunkMerger(len(q))
     for c, part in plan:

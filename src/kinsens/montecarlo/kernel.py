@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import ctypes
+import os
+import sys
 import warnings
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -97,13 +101,74 @@ def error_outputs(e, rows):
     return Y
 
 
+#: glibc's mallopt parameters, and the values a chunk task runs with: glibc's own largest dynamic mmap threshold
+#: on 64-bit (32 MiB) and the trim threshold it pairs with it (twice that)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_CHUNK_MMAP_BYTES, _CHUNK_TRIM_BYTES = 32 * 2**20, 64 * 2**20
+_GLIBC_MMAP_DEFAULT = 128 * 1024
+
+
+def _glibc():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        lib = ctypes.CDLL(None)
+        lib.mallopt, lib.malloc_trim  # noqa: B018 - glibc (musl has no malloc_trim)
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        return None
+    return lib
+
+
+_LIBC = _glibc()
+
+
+@contextmanager
+def reused_temporaries():
+    """Run a chunk task with glibc keeping freed temporaries for reuse; give them back after if the process asked.
+
+    A chunk allocates and frees many arrays of a few MB (errors, outputs, the
+    estimator's blocks). glibc serves them from its heap once its dynamic mmap
+    threshold has grown past them; but a process started with
+    ``MALLOC_TRIM_THRESHOLD_`` in its environment (dask's nanny sets 65536 for
+    its workers) has a fixed 128 kB threshold, so every such array is a fresh
+    ``mmap`` whose pages fault in again: measured +38 % CPU per chunk (N = 1024,
+    53 poses: 0.40 s against 0.29 s; 15x the page faults). During the task the
+    thresholds are glibc's own adapted values; after it, in such a process, the
+    environment's thresholds come back and ``malloc_trim`` returns the freed
+    memory to the system. The arithmetic does not change (bit-identical).
+    """
+    lib = _LIBC
+    if lib is None:
+        yield
+        return
+    lib.mallopt(_M_MMAP_THRESHOLD, _CHUNK_MMAP_BYTES)
+    lib.mallopt(_M_TRIM_THRESHOLD, _CHUNK_TRIM_BYTES)
+    try:
+        yield
+    finally:
+        trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+        if trim is not None:
+            try:
+                lib.mallopt(_M_TRIM_THRESHOLD, int(trim))
+                lib.mallopt(_M_MMAP_THRESHOLD, int(os.environ.get("MALLOC_MMAP_THRESHOLD_", _GLIBC_MMAP_DEFAULT)))
+            except ValueError:  # pragma: no cover - a malformed variable: glibc ignored it too
+                pass
+            lib.malloc_trim(0)
+
+
 def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes):
     """Evaluate all sample rows at the poses ``q``; return per-pose statistics.
 
     ``methods_X`` is ``{method: X}`` or a :class:`~kinsens.montecarlo.designs.Design` (its recipe: the arrays are
     drawn once in this process), ``r_index`` the bootstrap indices or their
-    :class:`~kinsens.montecarlo.designs.ResampleRecipe`.
+    :class:`~kinsens.montecarlo.designs.ResampleRecipe`. Runs under
+    :func:`reused_temporaries`.
     """
+    with reused_temporaries():
+        return _chunk(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes)
+
+
+def _chunk(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes):
     D = int(active.sum())
     if isinstance(methods_X, Design):
         methods_X = methods_X.sources()  # arrays, the Saltelli design as SaltelliRows
