@@ -243,7 +243,10 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     # parallel_config (not Parallel(backend=...)) so that joblib registers its
     # external dask backend; the generator keeps the chunk order
     with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
-        for c, part in zip(todo, Parallel(return_as="generator")(tasks)):
+        results = Parallel(return_as="generator")(tasks)  # the tasks are dispatched from here on
+        # the parent's own work while the workers compute (about 50 ms: scipy builds a distribution per source)
+        contrib, lin_var = linear_contributions(J, tolerances.std)
+        for c, part in zip(todo, results):
             if checkpoint is not None:
                 checkpoint.save(job, c.start, c.stop, part)
             merged.add(c, part)
@@ -255,8 +258,6 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     for key in list(pp):
         if key.endswith(("_S1", "_ST", "_conf", "_mu_star", "_sigma", "_delta")) and pp[key].ndim == 3:
             pp[key] = expand_sources(pp[key], active)
-    std = tolerances.std
-    contrib, lin_var = linear_contributions(J, std)
     pp["linear_S1"] = contrib
     pp["linear_variance"] = lin_var
 
