@@ -150,6 +150,12 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
     return max(1, -(-n_poses // max(n_chunks, 1)))
 
 
+def _chunk_task(mech, model, poses, active, X, r_index, config, conv_sizes):
+    """:func:`~kinsens.montecarlo.kernel.chunk_task` of ``poses = (q, J, pose_seeds)`` (a chunk's own arguments)."""
+    q, J, pose_seeds = poses
+    return chunk_task(mech, model, q, J, active, X, r_index, pose_seeds, config, conv_sizes)
+
+
 def task_designs(methods, tolerances, config, seeds, samples=None):
     """The designs the tasks carry, and their rows: a :class:`Design` (its recipe) unless ``samples`` are arrays.
 
@@ -229,7 +235,9 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     if checkpoint is not None:
         checkpoint.total += len(plan)
         checkpoint.reused += len(plan) - len(todo)
-    tasks = (delayed(chunk_task)(mech, model, q[c], J[c], active, X, r_index, pose_seeds[c], config, conv_sizes)
+    # the chunk's own poses, Jacobians and seeds travel together in one tuple: joblib's dask backend scatters
+    # every weakref-able argument over 1 kB (a round trip through the scheduler each) but sends a tuple inline
+    tasks = (delayed(_chunk_task)(mech, model, (q[c], J[c], pose_seeds[c]), active, X, r_index, config, conv_sizes)
              for c in todo)
     merged = ChunkMerger(len(q))
     for c, part in plan:
@@ -238,7 +246,10 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     # parallel_config (not Parallel(backend=...)) so that joblib registers its
     # external dask backend; the generator keeps the chunk order
     with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
-        for c, part in zip(todo, Parallel(return_as="generator")(tasks)):
+        results = Parallel(return_as="generator")(tasks)  # the tasks are dispatched from here on
+        # the parent's own work while the workers compute (about 50 ms: scipy builds a distribution per source)
+        contrib, lin_var = linear_contributions(J, tolerances.std)
+        for c, part in zip(todo, results):
             if checkpoint is not None:
                 checkpoint.save(job, c.start, c.stop, part)
             merged.add(c, part)
@@ -250,8 +261,6 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     for key in list(pp):
         if key.endswith(("_S1", "_ST", "_conf", "_mu_star", "_sigma", "_delta")) and pp[key].ndim == 3:
             pp[key] = expand_sources(pp[key], active)
-    std = tolerances.std
-    contrib, lin_var = linear_contributions(J, std)
     pp["linear_S1"] = contrib
     pp["linear_variance"] = lin_var
 
