@@ -429,7 +429,7 @@ def _legend_hits(fig):
     vertices: reference lines such as axhline are not data), a scatter point, a bar (a Rectangle patch or a
     polygon of a PolyCollection), a filled polygon (a step histogram), or an image."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import PathCollection, PolyCollection
+    from matplotlib.collections import PathCollection, PolyCollection, QuadMesh
     from matplotlib.patches import Polygon, Rectangle
 
     canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
@@ -466,7 +466,7 @@ def _legend_hits(fig):
                     d = patch.get_transform().transform(patch.get_xy())
                     if ((d[:, 0] > box.x0) & (d[:, 0] < box.x1) & (d[:, 1] > box.y0) & (d[:, 1] < box.y1)).any():
                         hits.append((ax.get_title()[:30], "filled", patch.get_label()))
-            for im in ax.images:
+            for im in ax.images + [c for c in ax.collections if isinstance(c, QuadMesh)]:  # images, cell maps
                 if im.get_window_extent(renderer).overlaps(box):
                     hits.append((ax.get_title()[:30], "image", ""))
     return hits
@@ -594,6 +594,46 @@ def test_legend_check_sees_a_legend_on_data():
     ax.hist(np.random.default_rng(0).normal(size=500), bins=20, histtype="stepfilled", label="hist")
     ax.legend(loc="center")
     assert [h[1] for h in _legend_hits(fig)] == ["filled"]
+    from matplotlib.patches import Rectangle
+
+    fig, ax = plotting._subplots(figsize=(4, 3))
+    plotting._cells(ax, np.arange(12.0).reshape(3, 4))
+    ax.legend([Rectangle((0, 0), 1, 1)], ["cells"], loc="center")
+    assert [h[1] for h in _legend_hits(fig)] == ["image"]
+
+
+def test_cells_draw_what_imshow_draws():
+    """plotting._cells (a QuadMesh) shows a matrix as ax.imshow(interpolation="nearest") does: row 0 at the top,
+    the same limits, the same colours in the PNG (bad cells in the colour map's bad colour)."""
+    import io
+
+    import matplotlib
+    from PIL import Image
+
+    v = np.ma.masked_invalid(np.where(np.eye(4, 5) > 0, np.nan, np.arange(20.0).reshape(4, 5)))
+    cmap = matplotlib.colormaps.get_cmap("viridis").with_extremes(bad="#ff0000")
+    pngs = []
+    for draw in ("imshow", "cells"):
+        fig, ax = plotting._subplots(figsize=(4, 3))
+        if draw == "imshow":
+            ax.imshow(v, cmap=cmap, aspect="auto", interpolation="nearest")
+        else:
+            plotting._cells(ax, v, cmap=cmap)
+        ax.set_axis_off()
+        fig.subplots_adjust(0, 0, 1, 1)
+        pngs.append((ax.get_xlim(), ax.get_ylim()))
+        buf = io.BytesIO()
+        plotting.save_png(fig, buf)
+        pngs[-1] += (np.asarray(Image.open(buf).convert("RGB"), dtype=int),)
+    (xa, ya, a), (xb, yb, b) = pngs
+    assert xa == xb and ya == yb
+    inner = np.ones(a.shape[:2], bool)  # away from the cell edges (the two rasterise an edge pixel differently)
+    h, w = a.shape[:2]
+    for k in range(6):
+        inner[:, max(0, round(k * w / 5) - 2):round(k * w / 5) + 2] = False
+    for k in range(5):
+        inner[max(0, round(k * h / 4) - 2):round(k * h / 4) + 2, :] = False
+    assert np.abs(a - b)[inner].max() <= 3
 
 
 def test_bars_draw_what_ax_bar_draws():

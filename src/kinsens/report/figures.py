@@ -196,12 +196,11 @@ def _extents(ax, w, h) -> list:
             if side == axis.get_label_position():
                 d += depth_label
             ext[k] = max(ext[k], d)
-        if lab_h:  # the axis label just outside the tick labels, placed now (not measured again at draw)
-            beyond = (label_band + axis.labelpad * _PT) / (w if vertical else h)
-            side = axis.get_label_position()
-            where = {"left": (-beyond, 0.5), "right": (1 + beyond, 0.5), "bottom": (0.5, -beyond),
-                     "top": (0.5, 1 + beyond)}[side]
-            axis.set_label_coords(*where)
+        # the axis label (even an empty one) just outside the tick labels, placed now: not measured again at draw
+        beyond = (label_band + axis.labelpad * _PT) / (w if vertical else h)
+        where = {"left": (-beyond, 0.5), "right": (1 + beyond, 0.5), "bottom": (0.5, -beyond),
+                 "top": (0.5, 1 + beyond)}[axis.get_label_position()]
+        axis.set_label_coords(*where)
         if offset:  # the y offset text sits above the axes (the title goes above it), the x one below
             ow, oh = _box(axis.offsetText, offset)
             if vertical:
@@ -275,7 +274,7 @@ def _fit(fig, top=(), gap=LAYOUT_PAD, pad=LAYOUT_PAD):
             anchor = a.transAxes.inverted().transform(leg.get_bbox_to_anchor().get_points())
             if anchor[:, 1].max() < 0:
                 below[a] = leg
-    for _ in range(3):  # the tick locators and the legend anchors depend on the panel sizes
+    for k in range(4):  # the tick locators and the legend anchors depend on the panel sizes
         L, R, B, T = [0.0] * ncols, [0.0] * ncols, [0.0] * nrows, [0.0] * nrows
         for a in grid:
             if a.get_aspect() != "auto":
@@ -299,6 +298,8 @@ def _fit(fig, top=(), gap=LAYOUT_PAD, pad=LAYOUT_PAD):
             c0, c1 = ss.colspan.start, ss.colspan.stop - 1
             L[c0], R[c1] = max(L[c0], e[0]), max(R[c1], e[1])
             T[r0], B[r1] = max(T[r0], e[3]), max(B[r1], e[2])
+        if k == 3:  # the labels, titles and legends placed for the final panel sizes
+            break
         left, right = pad + L[0], pad + R[-1]
         bottom, top_m = pad + B[-1], pad + top_used + T[0]
         wgap = max([R[c] + L[c + 1] + gap for c in range(ncols - 1)], default=0.0)
@@ -308,8 +309,6 @@ def _fit(fig, top=(), gap=LAYOUT_PAD, pad=LAYOUT_PAD):
         fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top_m / H,
                             wspace=wgap / cell_w, hspace=hgap / cell_h)
     for a in grid:
-        if a.get_aspect() != "auto":
-            a.apply_aspect()
         _fix_ticks(a)
 
 
@@ -329,6 +328,20 @@ def _fix_ticks(ax) -> None:
         axis.set_major_locator(FixedLocator(locs))
     for child in getattr(ax, "child_axes", []):
         _fix_ticks(child)
+
+
+def _cells(ax, values, x_edges=None, y_edges=None, **kwargs):
+    """``values`` (rows x columns) as coloured cells, row 0 at the top: what ``ax.imshow(values,
+    interpolation="nearest")`` draws (cells centred on the integers, or between ``x_edges`` / ``y_edges``), as a
+    QuadMesh, which Agg fills cell by cell instead of resampling an image to every output pixel (cheaper for
+    a large panel; an image is cheaper for a small one)."""
+    n, m = np.shape(values)
+    x = np.arange(m + 1) - 0.5 if x_edges is None else np.asarray(x_edges, dtype=float)
+    y = np.arange(n + 1) - 0.5 if y_edges is None else np.asarray(y_edges, dtype=float)
+    mesh = ax.pcolormesh(x, y, values, antialiased=False, **kwargs)
+    ax.set_xlim(x[0], x[-1])
+    ax.set_ylim(y[-1], y[0])
+    return mesh
 
 
 def _bars(ax, pos, length, width, *, base=0.0, err=None, horizontal=False, capsize=0.0, error_kw=None,
@@ -870,8 +883,7 @@ def rank_chart(ranking, ax=None):
         tie = tie.reindex(index=srcs, columns=methods)
         vals = piv.to_numpy(dtype=float)
         vmax = np.nanmax(vals) if np.isfinite(vals).any() else 1.0
-        a.imshow(np.ma.masked_invalid(vals), cmap=cmap, vmin=1, vmax=max(vmax, 2), aspect="auto",
-                 interpolation="nearest")
+        _cells(a, np.ma.masked_invalid(vals), cmap=cmap, vmin=1, vmax=max(vmax, 2))
         frames = []
         for i in range(len(srcs)):
             for j in range(len(methods)):
@@ -926,7 +938,8 @@ def agreement_heatmap(agreement, ax=None):
     else:
         fig = ax.figure
     cmap = matplotlib.colormaps.get_cmap("RdBu").with_extremes(bad="#eeeeee")
-    im = ax.imshow(np.ma.masked_invalid(M), cmap=cmap, vmin=-1, vmax=1, interpolation="nearest")
+    im = _cells(ax, np.ma.masked_invalid(M), cmap=cmap, vmin=-1, vmax=1)
+    ax.set_aspect("equal")
     fmt = "{:.2f}" if cell >= 0.45 else "{:.1f}"  # what fits a cell at FONT
     if n <= 30:  # the lower triangle carries the numbers (the matrix is symmetric)
         for i in range(n):
