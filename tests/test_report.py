@@ -494,7 +494,9 @@ def _layout_problems(fig):
     canvas.draw()
     r = canvas.get_renderer()
     W, H = fig.bbox.width, fig.bbox.height
-    shown = lambda t: t.get_visible() and t.get_text().strip()  # noqa: E731
+    def shown(t):
+        return t.get_visible() and t.get_text().strip()
+
     drawn, ticklabels = set(), set()
     boxes = []  # (owner, kind, bbox)
     for k, a in enumerate(_all_axes(fig)):
@@ -652,7 +654,7 @@ def test_bars_draw_what_ax_bar_draws():
     h = np.array([1.0, -2.0, np.nan, 0.5])
     x = np.arange(4.0)
     for horizontal in (False, True):
-        fig, (a, b) = plotting._subplots(1, 2, figsize=(6, 3))
+        _, (a, b) = plotting._subplots(1, 2, figsize=(6, 3))
         (a.barh if horizontal else a.bar)(x, h, 0.4, **{"xerr" if horizontal else "yerr": np.full(4, 0.1)})
         col = plotting._bars(b, x, h, 0.4, err=np.full(4, 0.1), horizontal=horizontal)
         want = [p.get_bbox().get_points() for p in a.patches if np.isfinite(p.get_height() * p.get_width())]

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import sys
 import time
 import warnings
@@ -824,8 +823,7 @@ def _manifest(ctx: StudyResult) -> dict:
 def _figure_processes(ctx: StudyResult) -> int:
     """Processes rendering the figures: 1 with ``n_jobs = 1`` or without fork (not Linux), else up to the cores
     (``n_jobs`` capped)."""
-    from kinsens.report.figures import fork_available
-    from kinsens.resources import cap_n_jobs
+    from kinsens.resources import cap_n_jobs, fork_available
 
     cfg = ctx.mc_config
     return 1 if cfg is None or cfg.n_jobs == 1 or not fork_available() else cap_n_jobs(cfg.n_jobs, "loky")[0]
@@ -866,10 +864,6 @@ def write_outputs(ctx: StudyResult, dest: OutputFolder, figures: bool = True, lo
         if figures and _figure_processes(ctx) > 1:
             # while the figure workers draw, this process writes the CSVs and the manifest (which lists the
             # figures) and renders the report; the figures' bytes are filled in once they are written
-            from kinsens.report.figures import figure_jobs
-
-            ctx.figure_files.update({name: f"{name}.png" for name in figure_jobs(ctx)})
-
             def meanwhile():
                 nonlocal pending
                 csvs()
@@ -877,7 +871,10 @@ def write_outputs(ctx: StudyResult, dest: OutputFolder, figures: bool = True, lo
                 ctx.total_time_s = None  # measured when the report is finished (it quotes it)
                 pending = render_report(ctx, tmp, figures_pending=True)
 
-            with _Stage(ctx.timings, "figures", log) as stage:
+            with _Stage(ctx.timings, "figures", log) as stage:  # matplotlib is imported in this stage
+                from kinsens.report.figures import figure_jobs
+
+                ctx.figure_files.update({name: f"{name}.png" for name in figure_jobs(ctx)})
                 _render_figures(ctx, tmp, meanwhile=meanwhile)
                 stage.what = f"{len(ctx.figure_files)} figures; the CSVs and the report rendered meanwhile"
         else:

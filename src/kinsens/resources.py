@@ -54,6 +54,7 @@ __all__ = [
     "check_scheduler",
     "cpu_count",
     "estimate",
+    "fork_available",
     "format_bytes",
     "parse_size",
 ]
@@ -148,6 +149,15 @@ def cpu_count() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
         return max(1, os.cpu_count() or 1)
+
+
+def fork_available() -> bool:
+    """Whether worker processes can be forked here (Linux): they inherit the parent's memory, nothing is
+    pickled (the figure workers, :func:`kinsens.report.figures.render_figures`)."""
+    import multiprocessing
+    import sys
+
+    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
 
 
 def cap_n_jobs(n_jobs: int, backend: str, *, name: str = "n_jobs") -> tuple[int, str | None]:

@@ -8,12 +8,13 @@ import math
 
 import matplotlib
 import numpy as np
-from matplotlib.figure import Figure
 from matplotlib.collections import PatchCollection
+from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from kinsens.compare.convergence import convergence_output, convergence_stability
 from kinsens.indices.design import SCENARIOS
+from kinsens.resources import fork_available
 
 __all__ = ["index_bars", "points_profile", "design_bars", "si_map", "sobol_bars", "dominant_map", "error_histograms",
            "study_figures"]
@@ -202,7 +203,7 @@ def _extents(ax, w, h) -> list:
                  "top": (0.5, 1 + beyond)}[axis.get_label_position()]
         axis.set_label_coords(*where)
         if offset:  # the y offset text sits above the axes (the title goes above it), the x one below
-            ow, oh = _box(axis.offsetText, offset)
+            oh = _box(axis.offsetText, offset)[1]
             if vertical:
                 offset_top = oh + 3 * _PT
             else:
@@ -559,14 +560,19 @@ def save_png(fig, path, dpi: int = DPI) -> None:
     img.save(path, format="png", dpi=(dpi, dpi))
 
 
-#: relative cost of a figure (CPU time of the flagship's, s, rounded), by file-stem prefix: the processes of
+#: CPU time (s) of the flagship's figures, rounded, by file-stem prefix (others: 0.3): the processes of
 #: :func:`render_figures` take the dearest first, so that the last figure taken is a cheap one
-FIGURE_COST = {"fig_SI_map": 1.0, "fig_rank_chart": 0.8, "fig_agreement": 0.8, "fig_sobol": 0.7,
-               "fig_error_histograms": 0.6, "fig_convergence": 0.5, "fig_G": 0.4, "fig_VG": 0.4}
+FIGURE_COST = {"fig_SI_map": 0.9, "fig_rank_chart": 0.85, "fig_agreement": 0.85, "fig_sobol": 0.7,
+               "fig_convergence": 0.55, "fig_error_histograms": 0.55, "fig_G": 0.45, "fig_VG": 0.45,
+               "fig_tornado": 0.4, "fig_p95_map": 0.35, "fig_tolerance_stack": 0.3, "fig_morris": 0.25,
+               "fig_points": 0.25, "fig_dominant_source": 0.25, "fig_precision_design": 0.2, "fig_sketch": 0.15}
+#: at most this many processes draw figures: beyond it the dearest figure sets the time, and every forked
+#: worker adds its own matplotlib objects to the memory
+MAX_FIGURE_PROCESSES = 8
 
 
 def _cost(name: str) -> float:
-    return max((c for p, c in FIGURE_COST.items() if name.startswith(p)), default=0.25)
+    return max((c for p, c in FIGURE_COST.items() if name.startswith(p)), default=0.3)
 
 
 class FigureError(RuntimeError):
@@ -602,7 +608,7 @@ def _worker(conn) -> None:
             while (i := _next(counter, len(names))) is not None:
                 try:
                     _render_one(jobs, names[i], folder, dpi)
-                except BaseException as exc:  # reported to the parent, which raises it
+                except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
                     conn.send(("error", names[i], f"{type(exc).__name__}: {exc}", traceback.format_exc()))
                     return
                 conn.send(("done", names[i], None, None))
@@ -610,19 +616,12 @@ def _worker(conn) -> None:
         conn.close()
 
 
-def fork_available() -> bool:
-    """Whether :func:`render_figures` can fork workers (Linux)."""
-    import multiprocessing
-    import sys
-
-    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
-
-
 def render_figures(ctx, names, folder, dpi: int = DPI, *, n_jobs: int = 1, meanwhile=None,
                    timeout_s: float = 600.0) -> list:
     """Build the figures ``names`` of ``ctx`` and save them as ``folder/<name>.png`` (:func:`save_png`).
 
-    With ``n_jobs`` > 1 (Linux), ``n_jobs - 1`` worker processes are forked: they inherit the study and the
+    With ``n_jobs`` > 1 (Linux), ``n_jobs - 1`` worker processes are forked (at most
+    :data:`MAX_FIGURE_PROCESSES` processes in all, one per figure at most): they inherit the study and the
     imported matplotlib (nothing is pickled or imported again), and every process, this one included, renders
     the next figure not yet taken (dearest first, :data:`FIGURE_COST`) until none is left. A figure is drawn by
     the same code whichever process draws it, so its bytes do not depend on ``n_jobs``. ``meanwhile`` (a
@@ -633,7 +632,7 @@ def render_figures(ctx, names, folder, dpi: int = DPI, *, n_jobs: int = 1, meanw
     """
     names = list(names)
     jobs = figure_jobs(ctx)
-    n_proc = max(1, min(int(n_jobs), len(names)))
+    n_proc = max(1, min(int(n_jobs), len(names), MAX_FIGURE_PROCESSES))
     if n_proc == 1 or not fork_available():
         if meanwhile is not None:
             meanwhile()
@@ -662,7 +661,7 @@ def _render_forked(jobs, names, folder, dpi, n_proc, meanwhile, timeout_s) -> li
         with warnings.catch_warnings():
             # Python >= 3.12 warns about fork() in a process with threads (numba's, BLAS'): the workers run
             # only this module's drawing code and exit without running the parent's atexit handlers
-            warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks", 
+            warnings.filterwarnings("ignore", message=r".*use of fork\(\) may lead to deadlocks",
                                     category=DeprecationWarning)
             for _ in range(n_proc - 1):
                 recv, send = mp.Pipe(duplex=False)
@@ -691,8 +690,8 @@ def _render_forked(jobs, names, folder, dpi, n_proc, meanwhile, timeout_s) -> li
                         p = conns[r]
                         p.join(timeout=5)
                         if p.exitcode not in (0, None):
-                            raise FigureError(f"A figure worker process died (exit code {p.exitcode}); "
-                                              "no figure was lost silently: the run stops here.") from None
+                            raise FigureError(f"A figure worker process died (exit code {p.exitcode}) before "
+                                              "it had drawn its figures.") from None
                         continue
                     if kind == "error":
                         raise FigureError(f"Figure '{name}' could not be rendered (worker process): {msg}\n"
@@ -700,7 +699,8 @@ def _render_forked(jobs, names, folder, dpi, n_proc, meanwhile, timeout_s) -> li
                     done.add(name)
             for p in procs:
                 if p.exitcode not in (0, None):
-                    raise FigureError(f"A figure worker process died (exit code {p.exitcode}); the run stops here.")
+                    raise FigureError(f"A figure worker process died (exit code {p.exitcode}) before it had drawn "
+                                      "its figures.")
 
         with style():
             while (i := _next(counter, len(order))) is not None:
