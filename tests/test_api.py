@@ -16,45 +16,50 @@ from .test_cli import MC_STUDY
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture
-def study_file(tmp_path):
-    d = tmp_path / "studies"
-    d.mkdir()
-    p = d / "s.toml"
-    p.write_text(MC_STUDY)
-    return p
-
-
 def tree(root: Path) -> list:
     return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
 
 
-def test_run_writes_nothing(study_file, tmp_path, monkeypatch):
-    work = tmp_path / "work"
+@pytest.fixture(scope="module")
+def api_run(tmp_path_factory):
+    """``run(quick=True, n_jobs=1)`` of MC_STUDY from an empty working folder: (root, working folder, files under
+    root before the run, files after it, the working folder's contents after it, the result)."""
+    root = tmp_path_factory.mktemp("api_run")
+    (root / "studies").mkdir()
+    study = root / "studies" / "s.toml"
+    study.write_text(MC_STUDY)
+    work = root / "work"
     work.mkdir()
-    monkeypatch.chdir(work)
-    before = tree(tmp_path)
-    result = kinsens.load_study(study_file).run(quick=True, n_jobs=1)
-    assert list(work.iterdir()) == []
-    assert tree(tmp_path) == before
+    before = tree(root)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(work)
+        result = kinsens.load_study(study).run(quick=True, n_jobs=1)
+        in_work = list(work.iterdir())
+    return root, work, before, tree(root), in_work, result
+
+
+def test_run_writes_nothing(api_run, monkeypatch):
+    root, work, before, after, in_work, result = api_run
+    assert in_work == []
+    assert after == before
     assert {"indices", "gsa", "ranking", "verdict", "precision_design", "agreement"} <= set(result.frames)
     assert set(result.timings) >= {"prepare", "deterministic", "design", "monte_carlo", "compare"}
+    monkeypatch.chdir(work)
     figs = result.figures()
     from matplotlib.figure import Figure
 
     assert figs and all(isinstance(f, Figure) for f in figs.values())
-    assert list(work.iterdir()) == [] and tree(tmp_path) == before
+    assert list(work.iterdir()) == [] and tree(root) == before
 
 
-def test_write_gives_the_cli_bytes(study_file, tmp_path):
-    result = kinsens.load_study(study_file).run(quick=True, n_jobs=1)
+def test_write_gives_the_cli_bytes(api_run, tmp_path, mc_cli):
+    result = api_run[-1]  # the same run as test_run_writes_nothing's
     a = result.write(tmp_path / "api", figures=False)
-    assert main(["run", str(study_file), "--out", str(tmp_path / "cli"), "--quick", "--n-jobs", "1", "--quiet",
-                 "--no-figures"]) == 0
+    cli = mc_cli.out  # `kinsens run --quick --n-jobs 1` of the same MC_STUDY (conftest)
     csvs = sorted(p.name for p in a.glob("*.csv*"))
-    assert csvs == sorted(p.name for p in (tmp_path / "cli").glob("*.csv*")) and "ranking.csv" in csvs
+    assert csvs == sorted(p.name for p in cli.glob("*.csv*")) and "ranking.csv" in csvs
     for name in csvs:  # same machine, same code path: the bytes are identical
-        assert (a / name).read_bytes() == (tmp_path / "cli" / name).read_bytes(), name
+        assert (a / name).read_bytes() == (cli / name).read_bytes(), name
 
 
 def test_study_from_python_objects_equals_the_file(tmp_path):
@@ -107,6 +112,61 @@ def test_import_is_light_and_leaves_the_backend_alone():
     r = subprocess.run([sys.executable, "-c", "import sys, kinsens; kinsens.__version__; "
                         f"print([m for m in {heavy!r} if m in sys.modules])"], capture_output=True, text=True)
     assert r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_a_monte_carlo_worker_loads_no_heavy_module(tmp_path):
+    """A worker unpickles and runs the kernel's chunk task: numpy and scipy.special only (no scipy.stats,
+    pandas, SALib or matplotlib, ~1.5 s of imports in every worker otherwise)."""
+    import pickle
+
+    import numpy as np
+
+    from kinsens.montecarlo.designs import MCConfig
+    from kinsens.montecarlo.kernel import chunk_task
+    from kinsens.seeds import spawn
+
+    from kinsens.montecarlo.designs import ResampleRecipe, sample_methods
+    from kinsens.montecarlo.driver import task_designs
+    from kinsens.seeds import study_seeds
+    from kinsens.study.tolerances import tolerance_set
+
+    mech = PAR2()
+    q = mech.inverse(np.array([[0.0, 560.0], [40.0, 520.0]]))
+    D, N = len(mech.source_names), 32
+    cfg = MCConfig(samples=N, trajectories=4, bootstrap=10)
+    tol, seeds = tolerance_set(mech.sources, linear=0.1, angular=0.1), study_seeds(3)
+    # what a local loky task carries: the drawn design (no sampler needed in the worker), the bootstrap recipe
+    X = task_designs(["sobol", "morris"], tol, cfg, seeds, sample_methods(["sobol", "morris"], tol, cfg, seeds))[0]
+    args = (mech, "closed-loop", q, mech.jacobian("closed-loop", q), tol.active, X.carrying_sources(),
+            ResampleRecipe.of(N, 10, seeds["bootstrap"]), spawn(np.random.SeedSequence(3), len(q)), cfg, [])
+    (tmp_path / "task.pkl").write_bytes(pickle.dumps((chunk_task, args)))
+    heavy = ("SALib", "scipy.stats", "pandas", "matplotlib", "dask")
+    code = (f"import pickle, sys; f, a = pickle.load(open({str(tmp_path / 'task.pkl')!r}, 'rb')); r = f(*a); "
+            f"assert 'sobol_ST' in r and 'morris_mu_star' in r; print([m for m in {heavy!r} if m in sys.modules])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_a_parent_whose_monte_carlo_runs_in_workers_never_loads_numba(tmp_path):
+    """The precision design runs on the numpy paths (compiled.numpy_paths): ~0.8 s of numba loading saved."""
+    from kinsens.mechanisms import compiled
+
+    if not compiled.enabled():
+        pytest.skip("numba absent or disabled: nothing to load")
+    (tmp_path / "s.toml").write_text(MC_STUDY)
+    code = (f"import sys, kinsens; r = kinsens.load_study({str(tmp_path / 's.toml')!r}).run(n_jobs=2); "
+            "assert 'gsa' in r.frames; print('numba' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip() == "False", r.stdout + r.stderr
+
+
+def test_z_quantile_is_scipy_norm_ppf():
+    from scipy.stats import norm
+
+    from kinsens._validation import z_quantile
+
+    for c in (0.5, 0.8, 0.9, 0.95, 0.99, 0.999):
+        assert z_quantile(c) == pytest.approx(float(norm.ppf(0.5 + c / 2)), rel=1e-15, abs=0)
 
 
 def test_example_script_runs(tmp_path):

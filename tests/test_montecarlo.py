@@ -229,3 +229,156 @@ def test_balanced_chunks_multiple_of_workers():
         assert balanced_chunk_poses(P, rows, 1) == math.ceil(P / math.ceil(P / bound))
     assert balanced_chunk_poses(1, 10**9, 4) == 1
     assert balanced_chunk_poses(105, 57760, 2) == 18  # the flagship: 6 chunks (18 x 5, 15), 3 per worker
+
+
+def test_warm_up_starts_the_workers_the_monte_carlo_then_uses(par2):
+    """start_workers' tasks run in the reusable loky executor that the chunk tasks then reach (same pids)."""
+    import os
+
+    from joblib import Parallel, delayed, parallel_config
+
+    from kinsens.montecarlo.workers import start_workers
+
+    from kinsens.montecarlo.designs import ResampleRecipe, sample_methods
+    from kinsens.montecarlo.driver import task_designs
+    from kinsens.seeds import study_seeds
+
+    cfg = MCConfig(samples=32, n_jobs=2, backend="loky")
+    q = par2.inverse(np.array([[0.0, 560.0]]))
+    tol = tolerance_set(par2.sources, linear=0.1, angular=0.1)
+    seeds = study_seeds(5)
+    design = task_designs(["sobol", "morris"], tol, cfg, seeds, sample_methods(["sobol", "morris"], tol, cfg, seeds))[0]
+    pids = start_workers(par2, ("closed-loop", "chain-sum"), q, cfg, design,
+                         ResampleRecipe.of(32, 10, seeds["bootstrap"])).wait()
+    assert len(set(pids)) == 2 and os.getpid() not in pids  # one task per worker
+    with parallel_config(backend="loky", n_jobs=2):
+        later = set(Parallel()(delayed(os.getpid)() for _ in range(8)))
+    assert later <= set(pids)
+    assert start_workers(par2, ("closed-loop",), q, MCConfig(samples=32, n_jobs=1)).wait() == []
+
+
+def _draw_in_this_process(recipe):
+    from kinsens.montecarlo.designs import _cached_design, design_arrays, design_sources
+
+    first = design_sources(recipe)
+    misses = _cached_design.cache_info().misses
+    again = design_sources(recipe)  # a second chunk of the same study: no new draw, the same arrays
+    return design_arrays(recipe), again is first and _cached_design.cache_info().misses == misses
+
+
+@pytest.mark.parametrize("second_order", [False, True])
+def test_design_rebuilt_in_a_worker_is_the_parents_bit_for_bit(second_order):
+    """A task carries the recipe; the worker's draw equals the parent's arrays exactly (and SALib's samplers)."""
+    import pickle
+
+    from joblib import Parallel, delayed
+    from SALib.sample import fast_sampler, latin
+    from SALib.sample import morris as morris_sampler
+    from SALib.sample import sobol as salib_sobol
+
+    from kinsens.montecarlo.designs import Design, sample_methods
+    from kinsens.mechanisms import PAR2
+    from kinsens.seeds import seed_int, study_seeds
+
+    m = PAR2()
+    tol = tolerance_set(m.sources, linear=0.1, angular=0.1, distribution="normal",
+                        overrides={"phi21": 0.0, "La1": 0.3})
+    cfg = MCConfig(samples=64, trajectories=6, second_order=second_order)
+    seeds = study_seeds(2024)
+    methods = ["sobol", "morris", "efast", "delta"]
+    design = sample_methods(methods, tol, cfg, seeds)
+    blob = pickle.dumps(design)
+    assert isinstance(design, Design) and len(blob) < 8000  # the recipe, not the arrays
+    parent = {k: np.array(v) for k, v in design.items()}
+    assert len(pickle.dumps(design)) == len(blob)  # drawing does not make it heavier
+    # the former sample_methods: SALib's samplers, drawn in the parent
+    prob = tol.salib_problem()
+    box = {"num_vars": prob["num_vars"], "names": prob["names"], "bounds": [[-a, a] for a in tol.t[tol.active]]}
+    ref = {"sobol": salib_sobol.sample(prob, 64, calc_second_order=second_order, scramble=True,
+                                       seed=seed_int(seeds["sobol"])),
+           "morris": morris_sampler.sample(box, 6, num_levels=cfg.morris_levels, seed=seed_int(seeds["morris"])),
+           "efast": fast_sampler.sample(prob, 65, M=4, seed=seed_int(seeds["efast"])),
+           "delta": latin.sample(prob, 64, seed=seed_int(seeds["delta"]))}
+    for k in methods:
+        assert parent[k].shape == (design.n_rows(k), len(m.sources))
+        assert not parent[k][:, ~tol.active].any()  # fixed sources: zero columns
+        assert parent[k][:, tol.active].tobytes() == np.asarray(ref[k], float).tobytes(), k
+    stats = Design(design.recipe.only(["morris"], _stats=seeds["stats"]))
+    assert stats.n_rows("_stats") == 64
+    assert stats["_stats"].tobytes() == tol.sample(64, np.random.default_rng(seeds["stats"])).tobytes()
+    # in two loky workers (fresh processes): the same bytes, drawn once per process
+    out = Parallel(n_jobs=2, backend="loky")(delayed(_draw_in_this_process)(design.recipe) for _ in range(2))
+    for arrays, cached in out:
+        assert cached and set(arrays) == set(methods)
+        for k in methods:
+            assert arrays[k].dtype == parent[k].dtype and arrays[k].tobytes() == parent[k].tobytes(), k
+    src = design.sources()  # what the chunks of this process read: shared, read-only
+    for X in (src["sobol"].A, src["sobol"].B, src["morris"], src["efast"], src["delta"]):
+        with pytest.raises(ValueError):
+            X[0, 0] = 1.0
+    assert src["sobol"].A.nbytes + src["sobol"].B.nbytes == 2 * 64 * int(tol.active.sum()) * 8  # 2 N D floats
+    with pytest.raises(TypeError):
+        design["extra"] = parent["sobol"]
+
+
+def test_recipe_tasks_equal_pre_drawn_arrays(par2_small):
+    """The tasks carrying the recipe and the tasks carrying the parent's arrays give the same bits."""
+    from kinsens.montecarlo.designs import sample_methods
+    from kinsens.seeds import study_seeds
+
+    m, ws = par2_small
+    tol = tolerance_set(m.sources, linear=0.1, angular=0.1)
+    cfg = MCConfig(samples=128, bootstrap=20, spec_mm=0.5, n_jobs=2, chunk_poses=4)
+    X = sample_methods(["sobol", "morris"], tol, cfg, study_seeds(5))
+    runs = [run_monte_carlo(m, "closed-loop", ws.q, tol, ["sobol", "morris"], cfg, 5, labels=ws.labels,
+                            points=ws.points, samples=s) for s in (None, X, {k: np.array(v) for k, v in X.items()})]
+    for r in runs[1:]:
+        assert r.n_rows == runs[0].n_rows == {"sobol": 128 * 14, "morris": cfg.trajectories * 13}
+        for a, b in zip(_frames(runs[0]), _frames(r)):
+            pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_exact_maps_are_per_machine_so_row_blocks_change_no_bit(monkeypatch):
+    """The kernel evaluates the exact map FK_ROWS rows at a time: every registered mechanism and model gives the
+    same bits for the rows in blocks as in one call (odd block sizes, realistic tolerances)."""
+    from kinsens.mechanisms import MECHANISMS
+    from kinsens.montecarlo import kernel
+
+    rng = np.random.default_rng(3)
+    for key, cls in sorted(MECHANISMS.items()):
+        for mech in cls.examples():
+            q = mech.example_poses()[:3]
+            scale = np.where(mech.groups == "linear", 0.05, 0.05 * np.pi / 180)
+            X = rng.uniform(-1.0, 1.0, size=(301, mech.n_sources)) * scale
+            for model in mech.models:
+                e, ok = mech.error(model, q, X)
+                monkeypatch.setattr(kernel, "FK_ROWS", 37)
+                eb, okb = kernel.exact_errors(mech, model, q, X)
+                monkeypatch.setattr(kernel, "FK_ROWS", 2**16)
+                assert eb.dtype == e.dtype and eb.tobytes() == e.tobytes(), (key, model)
+                assert np.array_equal(okb, ok), (key, model)
+
+
+def test_merger_folds_packed_spec_flags_exactly():
+    """all_meet travels 8 flags to a byte; folded in any order (and with a bool part of an earlier version's
+    checkpoint) it equals the & over every pose."""
+    from kinsens.montecarlo.driver import ChunkMerger
+
+    rng = np.random.default_rng(1)
+    n = 13  # not a multiple of 8: the padding bits must not count
+    flags = rng.random((5, n)) < 0.8
+    parts = [(slice(0, 2), flags[:2]), (slice(2, 3), flags[2:3]), (slice(3, 5), flags[3:])]
+    for order, legacy in (((2, 0, 1), None), ((0, 1, 2), 1)):
+        m = ChunkMerger(5)
+        for i in order:
+            c, f = parts[i]
+            part = {"n_rows": np.full(c.stop - c.start, n), "p_meet": f.mean(axis=1)}
+            if i == legacy:
+                part["all_meet"] = f.all(axis=0)
+            else:
+                part["all_meet_bits"] = np.packbits(f.all(axis=0))
+            m.add(c, part)
+        out = m.result()
+        assert "all_meet_bits" not in out and out["all_meet"].dtype == bool
+        np.testing.assert_array_equal(out["all_meet"], flags.all(axis=0))
+        np.testing.assert_array_equal(out["p_meet"], flags.mean(axis=1))

@@ -40,6 +40,7 @@ from kinsens.montecarlo import (
 )
 from kinsens.mechanisms import Mechanism
 from kinsens.montecarlo.checkpoint import Checkpoint, study_key
+from kinsens.montecarlo.workers import Warmup
 from kinsens.output import MIN_FREE_BYTES, REPORT_MARKER, OutputFolder, versions
 from kinsens import __version__
 from kinsens._validation import API_ORIGIN
@@ -758,6 +759,19 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
     with _Stage(timings, "prepare", log):
         ctx = prepare(spec)
     ctx.t0, ctx.mc_config, ctx.quick, ctx.timings = t0, cfg, quick, timings
+    warm = Warmup()
+    if spec.methods and not light:  # the workers import and load their kernels while the parent goes on
+        from kinsens.montecarlo.workers import start_workers
+
+        from kinsens.montecarlo.designs import ResampleRecipe
+        from kinsens.montecarlo.driver import task_designs
+
+        ws = [m for m in spec.methods if m in WORKSPACE_METHODS]
+        seeds = study_seeds(spec.seed)  # the designs the workspace chunk tasks will carry, drawn in the warm-up
+        design = task_designs(ws, ctx.tolerances, cfg, seeds, sample_methods(ws, ctx.tolerances, cfg, seeds))[0] \
+            .carrying_sources() if ws else None
+        resamples = ResampleRecipe.of(cfg.samples, cfg.bootstrap, seeds["bootstrap"]) if "sobol" in ws else None
+        warm = start_workers(ctx.mechanism, spec.models, ctx.workspace.q, cfg, design, resamples)
     if spec.methods:
         ctx.mc_design_samples = min(spec.mc_samples, 512) if quick else spec.mc_samples
     with _Stage(timings, "deterministic", log, "the paper's indices"):
@@ -769,9 +783,13 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
         with _Stage(timings, "calibration", log):
             _calibration(ctx, spec.calibration)
     with _Stage(timings, "design", log, "precision design"):
-        _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
+        from kinsens.mechanisms.compiled import numpy_paths
+
+        with numpy_paths():  # a few 10^5 evaluations in this process: not worth loading numba here
+            _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
     if spec.methods:
         with _Stage(timings, "monte_carlo", log, ", ".join(spec.methods)):
+            warm.wait()
             client = _dask_client(scheduler or spec.scheduler) if cfg.backend == "dask" else None
             try:
                 _monte_carlo(ctx, cfg, checkpoint)

@@ -240,11 +240,12 @@ def bench_settings(quick: bool) -> BenchSettings:
     """The sizes of the full (``quick=False``) or the quick suite."""
     if quick:
         return BenchSettings(quick=True, repeats=3, fk_samples=256, fk_python_rows=100, fk_fsolve_rows=2,
-                             sobol_samples=256, sobol_salib_outputs=3, study_samples=256, study_quick=True,
-                             study_repeats=1, baseline_poses=8, scaling_samples=(128, 256, 512, 1024),
-                             speedup_repeats=2, memory_samples=2**10, memory_grid=(10, 10), probe_seconds=0.3,
+                             sobol_samples=256, sobol_salib_outputs=3, study_samples=64, study_quick=True,
+                             study_repeats=1, baseline_poses=4, scaling_samples=(32, 64, 128, 256),
+                             speedup_repeats=1, memory_samples=2**8, memory_grid=(5, 4), probe_seconds=0.1,
                              closure_samples=64, hexapod_poses=20, hexapod_samples=256, hexapod_fsolve_rows=1,
-                             hexapod_study_quick=True, hexapod_study_samples=64, calibration_machines=512, calibration_loop_machines=4)
+                             hexapod_study_quick=True, hexapod_study_samples=16, calibration_machines=128,
+                             calibration_loop_machines=2)
     return BenchSettings(quick=False, repeats=5, fk_samples=4096, fk_python_rows=1000, fk_fsolve_rows=10,
                          sobol_samples=4096, sobol_salib_outputs=6, study_samples=None, study_quick=False,
                          study_repeats=2, baseline_poses=15, scaling_samples=(2048, 4096, 8192, 16384),
@@ -1265,9 +1266,13 @@ def _case_scaling(s: BenchSettings, spec, ctx) -> dict:
         fn()
         pr.disable()
         total = time.perf_counter() - t0
-        rows = _profile_rows(pr, 10, by="cumtime_s", only=f"kinsens{os.sep}")
-        chunk = sum(r["cumtime_s"] for r in rows if r["function"].endswith("(_chunk_task)"))
-        sample = sum(r["cumtime_s"] for r in rows if r["function"].endswith("(sample_methods)"))
+        every = _profile_rows(pr, 10**6, by="cumtime_s", only=f"kinsens{os.sep}")
+        rows = every[:10]
+        chunk = sum(r["cumtime_s"] for r in every if r["function"].endswith("(chunk_task)"))
+        # the design's draw (once per process, inside its first chunk task; cached from the warm-up if the
+        # same study ran before in this process)
+        sample = sum(r["cumtime_s"] for r in every if r["function"].endswith(("(_cached_design)",
+                                                                             "(_cached_resample_index)")))
         serial = max(0.0, 1.0 - chunk / total)
         res["profile_kinsens"] = rows
         res["values"].update({"serial_fraction": serial, "sampling_fraction": sample / total,
@@ -1722,7 +1727,7 @@ def _notes_sobol(c, t, notes, stall, blas_txt):
     k_tot = so["figures"]["kinsens_total"]
     if stall > 2 or k_tot["max"] > 3 * k_tot["min"] or not t["vs_salib@sobol"]["met"]:
         notes["sobol"].append(
-            ("**Target missed** " + f"({_value_text(t['vs_salib@sobol'])} < 20×). " if not t["vs_salib@sobol"]["met"]
+            ("**Target missed** " + f"({_value_text(t['vs_salib@sobol'])}, target {_target_text(t['vs_salib@sobol'])}). " if not t["vs_salib@sobol"]["met"]
              else "") +
             f"kinsens' bootstrap is one BLAS gemm per output (inside `saltelli_indices`' own time in the profile), "
             f"run here in the benchmark process with multi-threaded OpenBLAS, which waits for CPUs when other "
@@ -1751,11 +1756,11 @@ def _notes_study(report, c, t, notes):
     if not t["vs_salib@study"]["met"]:
         split = ", ".join(f"{k.strip('_')} {_g(v)} s" for k, v in stages.items())
         notes["study"].append(
-            f"**Target missed** ({_value_text(t['vs_salib@study'])} < 20×). Where the study's time goes "
+            f"**Target missed** ({_value_text(t['vs_salib@study'])}, target {_target_text(t['vs_salib@study'])}). Where the study's time goes "
             f"(stage wall times, medians): {split}; the baseline does only the Sobol Monte-Carlo job, without "
             f"the deterministic indices, the Monte-Carlo design review, Morris, the convergence study and the "
-            f"figures. " + ("In the quick suite (N = 256) these fixed costs dominate; the target is meant for "
-                            "the full N." if report["settings"]["quick"] else "")
+            f"figures. " + (f"In the quick suite (N = {se['samples']}) these fixed costs dominate; the target is meant "
+                            "for the full N." if report["settings"]["quick"] else "")
             + (" In the profile, `time.sleep` is the parent waiting for its loky workers (the Monte-Carlo "
                "stage); the rest of the parent's time is mostly matplotlib (write_outputs draws the figures)."
                if "profile" in st else ""))
@@ -1785,9 +1790,10 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt):
         v = sc["values"]
         if "amdahl_bound_2_workers" in v:
             why.append(f"Profile of the n_jobs = 1 run (below): {100 * v['serial_fraction']:.0f} % of its time is "
-                       f"outside the per-chunk tasks and stays serial in the parent with any n_jobs "
-                       f"({100 * v['sampling_fraction']:.0f} % is the Saltelli sampling, `sample_methods`), which "
-                       f"caps two workers at {v['amdahl_bound_2_workers']:.2f}× (Amdahl). Besides, the n_jobs = 1 "
+                       f"outside the per-chunk tasks and stays serial in the parent with any n_jobs, which "
+                       f"caps two workers at {v['amdahl_bound_2_workers']:.2f}× (Amdahl); the design's draw, which "
+                       f"every worker repeats in its first chunk task, is {100 * v['sampling_fraction']:.0f} %. "
+                       f"Besides, the n_jobs = 1 "
                        f"reference runs its bootstrap gemm with multi-threaded BLAS on both CPUs (stall ratio "
                        f"{stall:.1f}×: below 1 means the in-process gemm was faster than one thread).")
         if cap < 1.8:
@@ -1870,7 +1876,7 @@ def _notes_new(report, c, t, notes):
         if not t["vs_fsolve@hexapod_fk"]["met"]:
             kf = hx["figures"]["kinsens_fk"]
             notes["hexapod_fk"].append(
-                f"**Target missed** ({_value_text(t['vs_fsolve@hexapod_fk'])} < 200×). Best of repeats "
+                f"**Target missed** ({_value_text(t['vs_fsolve@hexapod_fk'])}, target {_target_text(t['vs_fsolve@hexapod_fk'])}). Best of repeats "
                 f"{_g(hx['ratios']['vs_fsolve_best_of_repeats'])}×; kinsens' repeats range over "
                 f"{_g(kf['min'])} – {_g(kf['max'])} evaluations/s (machine load, see the probes)."
                 + (" In the quick suite the batch is small and the solver's per-block overheads weigh more."
@@ -1989,7 +1995,7 @@ def main_bench(quick: bool = False, out: Path = Path("reports/bench"), quiet: bo
     ----------
     quick : bool, default False
         The reduced suite (a few minutes; smaller N, fewer repeats, the
-        memory case at N = 2^10 x 100 poses, the hexapod study quick at N = 64). Its figures are for smoke
+        memory case at N = 2^8 x 20 poses, the hexapod study quick at N = 16). Its figures are for smoke
         testing, not for the targets.
     out : Path, default ``reports/bench``
         Output folder (created if needed; the two files are overwritten).

@@ -1,15 +1,27 @@
-"""Monte-Carlo designs: which methods run where, their settings, and the samples drawn once in the parent."""
+"""Monte-Carlo designs: which methods run where, their settings, and the samples of a study.
+
+A study's samples are described by a :class:`DesignRecipe` (the tolerances,
+the sizes and the seed of every method): a few kB that the chunk tasks carry
+instead of the sample matrices, from which each process draws the matrices
+itself, once (:func:`design_arrays`, cached per process), bit-identical to a
+draw in the parent.
+"""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from kinsens._validation import check_int, check_power_of_two
-from kinsens.seeds import seed_int
+from kinsens.seeds import as_seed_sequence, seed_int
 
-__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'grouped_saltelli', 'saltelli_sample', 'sample_methods']
+__all__ = ['WORKSPACE_METHODS', 'POINT_METHODS', 'MCConfig', 'Design', 'DesignRecipe', 'ResampleRecipe',
+           'SaltelliRows', 'design_arrays', 'design_sources', 'grouped_saltelli', 'resample_index', 'row_blocks',
+           'saltelli_sample', 'sample_methods']
 
 #: methods evaluated at every workspace pose
 WORKSPACE_METHODS = ("sobol", "morris")
@@ -73,6 +85,11 @@ class MCConfig:
         check_int(self.trajectories, "trajectories", "MCConfig", minimum=2)
 
 
+#: base points of the Saltelli design assembled and scaled at a time (bounds the temporaries; the rows of each
+#: base point do not depend on the others)
+_SALTELLI_BLOCK = 4096
+
+
 def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int) -> np.ndarray:
     """``SALib.sample.sobol.sample(problem, N, scramble=True, seed=seed)`` without its per-element Python loop.
 
@@ -82,6 +99,11 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
     by array copies, then SALib's own ``scale_samples``: bit-identical to
     SALib (tests/test_designs.py), ~100x faster (SALib's loop took 15 s at
     N = 4096, D = 42 under load).
+
+    The rows are built and scaled :data:`_SALTELLI_BLOCK` base points at a time
+    (the scaling is per element: the same values) straight into the result, so
+    the temporaries stay small next to the design. (The Monte-Carlo driver
+    keeps only the scaled base matrices: :class:`SaltelliRows`.)
 
     With ``groups`` in ``problem`` (first order only) the D mixes become one
     per group, "B's inputs of group k in A" (:func:`grouped_saltelli`).
@@ -95,46 +117,359 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
         raise ValueError("saltelli_sample: a grouped design is first order only.")
     member = (np.array([[g == k for g in groups] for k in dict.fromkeys(groups)]) if groups
               else np.eye(D, dtype=bool))  # (mixes, D): which inputs each mix takes from the other matrix
+    per = 2 + member.shape[0] * (2 if calc_second_order else 1)  # rows per base point
     base = qmc.Sobol(d=2 * D, scramble=True, seed=seed).random(N)
-    A, B = base[:, None, :D], base[:, None, D:]
-    blocks = [A, np.where(member[None], B, A)]
-    if calc_second_order:
-        blocks.append(np.where(member[None], A, B))
-    blocks.append(B)
-    return scale_samples(np.concatenate(blocks, axis=1).reshape(-1, D), problem)
-
-
-def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> dict:
-    """Draw every method's design once, in the parent.
-
-    Returns ``{method: X}`` with X of shape (n_rows, n_sources) in internal
-    units (zero columns for fixed sources). Morris screens over the tolerance
-    interval ``[-t, t]`` (its grid levels include the interval ends, where an
-    unbounded normal has no quantile).
-    """
-    from SALib.sample import fast_sampler, latin
-    from SALib.sample import morris as morris_sampler
-
-    problem = tolerances.salib_problem()
-    out = {}
-    for m in methods:
-        s = seed_int(seeds[m])
-        if m == "sobol":
-            X = saltelli_sample(problem, config.samples, calc_second_order=config.second_order, seed=s)
-        elif m == "morris":
-            t = tolerances.t[tolerances.active]
-            box = {"num_vars": problem["num_vars"], "names": problem["names"], "bounds": [[-a, a] for a in t]}
-            X = morris_sampler.sample(box, config.trajectories, num_levels=config.morris_levels, seed=s)
-        elif m == "efast":
-            X = fast_sampler.sample(problem, max(config.samples, 65), M=4, seed=s)
-        elif m == "delta":
-            X = latin.sample(problem, config.samples, seed=s)
-        else:  # pragma: no cover - validated by the study loader
-            raise ValueError(m)
-        out[m] = np.ascontiguousarray(tolerances.expand(np.asarray(X, dtype=float)))
+    out = np.empty((N * per, D))
+    for b0 in range(0, N, _SALTELLI_BLOCK):
+        b1 = min(N, b0 + _SALTELLI_BLOCK)
+        A, B = base[b0:b1, None, :D], base[b0:b1, None, D:]
+        blocks = [A, np.where(member[None], B, A)]
+        if calc_second_order:
+            blocks.append(np.where(member[None], A, B))
+        blocks.append(B)
+        rows = scale_samples(np.concatenate(blocks, axis=1).reshape(-1, D), dict(problem))
+        out[b0 * per:b1 * per] = rows
+        del rows, blocks
+    problem["sample_scaled"] = True  # as SALib's scale_samples marks the problem
     return out
 
 
+class SaltelliRows:
+    """A Saltelli design held as its two scaled base matrices; its rows assembled on demand, a block at a time.
+
+    Every row of the design mixes the columns of ``A`` and ``B`` (rows per base
+    point: ``A``, the mixes "B's columns of mix k in A", with second order the
+    mixes "A's columns of mix k in B", then ``B``), and SALib's scaling is per
+    element, so the rows assembled from the scaled ``A`` and ``B`` equal
+    :func:`saltelli_sample` bit for bit (tested) in ``2 N D`` floats instead of
+    ``N (D + 2) D`` (N = 2^16, D = 12: 12.6 MB instead of 88 MB).
+
+    Parameters
+    ----------
+    A, B : ndarray (N, D)
+        The scaled base matrices (the active sources' columns).
+    member : ndarray of bool (mixes, D)
+    second_order : bool
+    n_sources : int
+        Columns of the assembled rows (zero where ``columns`` does not place any).
+    columns : slice or ndarray
+        Where the D columns go.
+    """
+
+    def __init__(self, A, B, member, second_order, n_sources, columns):
+        self.A, self.B, self.member, self.second_order = A, B, member, bool(second_order)
+        self.n_sources, self.columns = int(n_sources), columns
+        self.per = 2 + member.shape[0] * (2 if second_order else 1)  # rows per base point
+        self.shape = (A.shape[0] * self.per, self.n_sources)
+
+    @property
+    def n_rows(self) -> int:
+        return self.shape[0]
+
+    def base_rows(self, b0: int, b1: int) -> np.ndarray:
+        """The rows of base points ``b0 .. b1 - 1``: shape ((b1 - b0) per, n_sources)."""
+        A, B, member = self.A[b0:b1, None, :], self.B[b0:b1, None, :], self.member[None]
+        blocks = [A, np.where(member, B, A)]
+        if self.second_order:
+            blocks.append(np.where(member, A, B))
+        blocks.append(B)
+        rows = np.concatenate(blocks, axis=1).reshape(-1, A.shape[-1])
+        if isinstance(self.columns, slice) and self.columns == slice(None) and rows.shape[1] == self.n_sources:
+            return rows
+        out = np.zeros((rows.shape[0], self.n_sources))
+        out[:, self.columns] = rows
+        return out
+
+    def blocks(self, max_rows: int):
+        """``(r0, r1, rows)`` over the design, whole base points of at most ``max_rows`` rows (at least one)."""
+        step = max(1, max_rows // self.per)
+        N = self.A.shape[0]
+        for b0 in range(0, N, step):
+            b1 = min(N, b0 + step)
+            yield b0 * self.per, b1 * self.per, self.base_rows(b0, b1)
+
+    def full(self) -> np.ndarray:
+        """The whole design, (n_rows, n_sources)."""
+        out = np.empty(self.shape)
+        for r0, r1, rows in self.blocks(2**16):
+            out[r0:r1] = rows
+        return out
+
+
+def row_blocks(X, max_rows: int):
+    """``(r0, r1, rows)`` over the rows of a design (an array or :class:`SaltelliRows`), at most ``max_rows``
+    at a time (a :class:`SaltelliRows` in whole base points)."""
+    if isinstance(X, SaltelliRows):
+        yield from X.blocks(max_rows)
+        return
+    n = X.shape[0]
+    for r0 in range(0, max(n, 1), max_rows):
+        r1 = min(n, r0 + max_rows)
+        yield r0, r1, X[r0:r1]
+
+
+def seed_key(seed) -> tuple:
+    """``(entropy, spawn_key, pool_size)``: what rebuilds the seed sequence of ``seed`` exactly (hashable)."""
+    ss = as_seed_sequence(seed)
+    return (ss.entropy, tuple(ss.spawn_key), ss.pool_size)
+
+
+def _from_key(key: tuple) -> np.random.SeedSequence:
+    return np.random.SeedSequence(key[0], spawn_key=key[1], pool_size=key[2])
+
+
+@dataclass(frozen=True)
+class DesignRecipe:
+    """Everything a process needs to draw a study's designs itself: hashable and a few kB pickled.
+
+    Attributes
+    ----------
+    tolerances : ToleranceSet
+    samples, second_order, trajectories, morris_levels :
+        The design settings of :class:`MCConfig`.
+    seeds : tuple of (name, seed key)
+        One per design, in order: a method of :data:`WORKSPACE_METHODS` or
+        :data:`POINT_METHODS`, or ``"_stats"`` (a plain random sample of
+        ``samples`` machines for the error statistics of a study without
+        Sobol'); the key is :func:`seed_key` of the seed it is drawn from.
+    """
+
+    tolerances: object
+    samples: int
+    second_order: bool
+    trajectories: int
+    morris_levels: int
+    seeds: tuple
+
+    @classmethod
+    def of(cls, methods, tolerances, config: MCConfig, seeds: dict) -> DesignRecipe:
+        """The recipe of ``sample_methods(methods, tolerances, config, seeds)``."""
+        return cls(tolerances, int(config.samples), bool(config.second_order), int(config.trajectories),
+                   int(config.morris_levels), tuple((m, seed_key(seeds[m])) for m in methods))
+
+    @property
+    def names(self) -> tuple:
+        return tuple(m for m, _ in self.seeds)
+
+    def only(self, names, **extra) -> DesignRecipe:
+        """The recipe of the designs ``names`` only, plus designs ``name=seed`` (e.g. ``_stats=seeds["stats"]``).
+
+        Each design depends on its own seed only: the arrays are the same as in
+        the full recipe.
+        """
+        keep = dict(self.seeds)
+        return DesignRecipe(self.tolerances, self.samples, self.second_order, self.trajectories,
+                            self.morris_levels, tuple((m, keep[m]) for m in names)
+                            + tuple((m, seed_key(s)) for m, s in extra.items()))
+
+    def n_rows(self, name: str) -> int:
+        """Rows (machines) of design ``name``, without drawing it (the sizes of SALib's samplers)."""
+        D = int(np.count_nonzero(self.tolerances.active))
+        if name == "sobol":
+            return self.samples * (2 * D + 2 if self.second_order else D + 2)
+        if name == "morris":
+            return self.trajectories * (D + 1)
+        if name == "efast":
+            return max(self.samples, 65) * D
+        if name in ("delta", "_stats"):
+            return self.samples
+        raise KeyError(name)
+
+    def draw(self, name: str) -> np.ndarray:
+        """Design ``name`` drawn afresh: shape (n_rows, n_sources), internal units, zero columns for fixed sources."""
+        key = dict(self.seeds)[name]
+        tol = self.tolerances
+        if name == "_stats":
+            return tol.sample(self.samples, np.random.default_rng(_from_key(key)))
+        from SALib.sample import fast_sampler, latin
+        from SALib.sample import morris as morris_sampler
+
+        problem = tol.salib_problem()
+        s = seed_int(_from_key(key))
+        if name == "sobol":
+            return self.saltelli_rows().full()
+        if name == "morris":
+            t = tol.t[tol.active]
+            box = {"num_vars": problem["num_vars"], "names": problem["names"], "bounds": [[-a, a] for a in t]}
+            X = morris_sampler.sample(box, self.trajectories, num_levels=self.morris_levels, seed=s)
+        elif name == "efast":
+            X = fast_sampler.sample(problem, max(self.samples, 65), M=4, seed=s)
+        elif name == "delta":
+            X = latin.sample(problem, self.samples, seed=s)
+        else:  # pragma: no cover - validated by the study loader
+            raise ValueError(name)
+        X = np.asarray(X, dtype=float)
+        return np.ascontiguousarray(X if tol.active.all() else tol.expand(X))
+
+
+    def saltelli_rows(self) -> SaltelliRows:
+        """The Saltelli design as :class:`SaltelliRows`: the base sequence of :func:`saltelli_sample`, its A and
+        B scaled by SALib's ``scale_samples``."""
+        from scipy.stats import qmc
+        from SALib.util import scale_samples
+
+        tol = self.tolerances
+        problem = tol.salib_problem()
+        D = int(problem["num_vars"])
+        base = qmc.Sobol(d=2 * D, scramble=True, seed=seed_int(_from_key(dict(self.seeds)["sobol"]))).random(
+            self.samples)
+        A = scale_samples(np.ascontiguousarray(base[:, :D]), dict(problem))
+        B = scale_samples(np.ascontiguousarray(base[:, D:]), dict(problem))
+        for M in (A, B):
+            M.flags.writeable = False
+        return SaltelliRows(A, B, np.eye(D, dtype=bool), self.second_order, len(tol.items),
+                            slice(None) if tol.active.all() else np.flatnonzero(tol.active))
+
+    def source(self, name: str):
+        """What a process keeps of design ``name``: :class:`SaltelliRows` for Sobol', else the array."""
+        if name == "sobol":
+            return self.saltelli_rows()
+        X = self.draw(name)
+        X.flags.writeable = False
+        return X
+
+
+#: the designs drawn in this process, by recipe: one study's at a time (a worker draws a study's designs once,
+#: for all its chunks and for every model of the study, and holds no older study's)
+_LOCK = threading.Lock()
+
+
+@lru_cache(maxsize=1)
+def _cached_design(recipe: DesignRecipe) -> dict:
+    return {m: recipe.source(m) for m in recipe.names}  # read-only: shared by every chunk of the process
+
+
+#: designs received already drawn (:meth:`Design.carrying_sources`): the last one, by recipe
+_RECEIVED: dict = {}
+
+
+def design_sources(recipe: DesignRecipe) -> dict:
+    """``{name: DesignRecipe.source(name)}``, drawn once per process (the last recipe's are kept, read-only):
+    what the chunk tasks read the sample rows from (:func:`row_blocks`). A design received drawn is used as
+    it came."""
+    with _LOCK:  # threads of one process draw it once
+        got = _RECEIVED.get(recipe)
+        return got if got is not None else _cached_design(recipe)
+
+
+def _received_design(recipe: DesignRecipe, sources: dict) -> Design:
+    """Unpickling a :meth:`Design.carrying_sources`: keep its drawn sources for this process' chunk tasks."""
+    with _LOCK:
+        _RECEIVED.clear()
+        _RECEIVED[recipe] = sources
+    return Design(recipe)
+
+
+def design_arrays(recipe: DesignRecipe) -> dict:
+    """``{name: X}`` of ``recipe``, whole arrays (the Saltelli design assembled from its cached base matrices)."""
+    return {m: (X.full() if isinstance(X, SaltelliRows) else X) for m, X in design_sources(recipe).items()}
+
+
+class Design(Mapping):
+    """A study's designs ``{name: X}``, drawn on first access from their :class:`DesignRecipe`.
+
+    Pickles to its recipe only (a chunk task carries a few kB, not the sample
+    matrices); every process draws the designs once (:func:`design_sources`),
+    bit-identical to the parent's draw. ``n_rows`` gives the sizes without
+    drawing. ``design["sobol"]`` assembles the whole Saltelli design (a new
+    array on every access); the chunk tasks read it a block of rows at a time.
+    """
+
+    def __init__(self, recipe: DesignRecipe):
+        self.recipe = recipe
+
+    def __getitem__(self, name):
+        if name not in self.recipe.names:
+            raise KeyError(name)
+        X = design_sources(self.recipe)[name]
+        return X.full() if isinstance(X, SaltelliRows) else X
+
+    def __iter__(self):
+        return iter(self.recipe.names)
+
+    def __len__(self):
+        return len(self.recipe.seeds)
+
+    def __contains__(self, name):
+        return name in self.recipe.names
+
+    def __reduce__(self):
+        if getattr(self, "_carry", False):
+            return (_received_design, (self.recipe, design_sources(self.recipe)))
+        return (Design, (self.recipe,))
+
+    def carrying_sources(self) -> Design:
+        """This design, pickled with its drawn sources instead of the recipe alone.
+
+        For local worker processes: the Saltelli design's two base matrices
+        (2 N D floats, 0.8 MB for the flagship) and the small Morris design
+        travel with each task, so that a worker neither draws them nor imports
+        the samplers (scipy.stats and SALib, ~1 s per process); a cluster's
+        tasks carry the recipe (a few kB) and each worker draws once. The
+        arrays are the same either way (bit for bit).
+        """
+        d = Design(self.recipe)
+        d._carry = True
+        return d
+
+    def __repr__(self):
+        return f"Design({list(self.recipe.names)}, samples={self.recipe.samples})"
+
+    def n_rows(self, name: str) -> int:
+        return self.recipe.n_rows(name)
+
+    def arrays(self) -> dict:
+        """``{name: X}``, whole arrays (drawn now if this process has not yet)."""
+        return design_arrays(self.recipe)
+
+    def sources(self) -> dict:
+        """``{name: X or SaltelliRows}``: this process' cached draw (:func:`design_sources`)."""
+        return design_sources(self.recipe)
+
+
+@dataclass(frozen=True)
+class ResampleRecipe:
+    """The bootstrap row indices ``draw_resample_index(samples, bootstrap, seed)`` as a hashable recipe."""
+
+    samples: int
+    bootstrap: int
+    seed: tuple
+
+    @classmethod
+    def of(cls, samples: int, bootstrap: int, seed) -> ResampleRecipe:
+        return cls(int(samples), int(bootstrap), seed_key(seed))
+
+
+@lru_cache(maxsize=1)
+def _cached_resample_index(recipe: ResampleRecipe) -> np.ndarray:
+    from kinsens.gsa.sobol import draw_resample_index
+
+    r = draw_resample_index(recipe.samples, recipe.bootstrap, seed=_from_key(recipe.seed))
+    # the same row indices in the narrowest integer type that holds them (N = 2^16: uint16, 13 MB instead of 52)
+    r = r.astype(np.uint16 if recipe.samples <= 2**16 else np.int32 if recipe.samples <= 2**31 else r.dtype)
+    r.flags.writeable = False
+    return r
+
+
+def resample_index(r):
+    """The bootstrap indices of a :class:`ResampleRecipe` (drawn once per process), or ``r`` itself."""
+    if isinstance(r, ResampleRecipe):
+        with _LOCK:
+            return _cached_resample_index(r)
+    return r
+
+
+def sample_methods(methods, tolerances, config: MCConfig, seeds: dict) -> Design:
+    """Every method's design, ``{method: X}``, drawn on first access (:class:`Design`).
+
+    X has shape (n_rows, n_sources) in internal units (zero columns for fixed
+    sources). Morris screens over the tolerance interval ``[-t, t]`` (its grid
+    levels include the interval ends, where an unbounded normal has no
+    quantile). Passed to :func:`kinsens.montecarlo.run_monte_carlo` as
+    ``samples``, the same machines serve every model, and the chunk tasks
+    carry the recipe, not the arrays.
+    """
+    return Design(DesignRecipe.of(methods, tolerances, config, seeds))
 
 
 def grouped_saltelli(problem: dict, N: int, seed) -> np.ndarray:

@@ -13,9 +13,11 @@ never reordered or dropped (Sobol estimators depend on row order): a pose where
 some machine cannot assemble gets NaN indices and its failures are counted.
 
 Determinism: every per-pose result depends only on the pose, the samples (drawn
-once in the parent from the study seed) and seeds spawned per pose in the
-parent; reductions run along the contiguous sample axis. Results are therefore
-bit-identical for any ``n_jobs``, chunk size and joblib backend.
+from the study seed: a task carries the design's recipe, a few kB, and every
+process draws the same arrays once, see :mod:`kinsens.montecarlo.designs`) and
+seeds spawned per pose in the parent; reductions run along the contiguous
+sample axis. Results are therefore bit-identical for any ``n_jobs``, chunk size
+and joblib backend.
 """
 
 
@@ -28,15 +30,14 @@ import time
 import numpy as np
 
 from kinsens._validation import check_choice
-from kinsens.gsa.sobol import (
-    draw_resample_index,
-)
 from kinsens.montecarlo.checkpoint import Checkpoint, plan_chunks
 from kinsens.montecarlo.designs import (
     POINT_METHODS,
     WORKSPACE_METHODS,
+    Design,
+    DesignRecipe,
     MCConfig,
-    sample_methods,
+    ResampleRecipe,
 )
 from kinsens.montecarlo.kernel import chunk_task, linear_contributions
 from kinsens.montecarlo.result import (
@@ -47,7 +48,7 @@ from kinsens.montecarlo.result import (
 )
 from kinsens.seeds import spawn, study_seeds
 
-__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'run_monte_carlo']
+__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'run_monte_carlo', 'task_designs']
 
 # --------------------------------------------------------------------------- #
 # driver
@@ -75,12 +76,14 @@ class ChunkMerger:
     """Per-pose results placed into whole-workspace arrays as the chunks arrive, in any order.
 
     Each chunk's arrays are copied into their pose slice of arrays allocated at
-    the first chunk, and ``all_meet`` (machines meeting the spec at every pose)
-    is folded by ``&`` into one array of machines, so the parent holds one copy
-    of the results plus the chunk in flight instead of every chunk and then
-    their concatenation (``N = 2^16``, 1000 poses: 500 chunks each returning
-    917,504 ``all_meet`` flags). Placement and ``&`` are exact, so the result is
-    bit-identical to concatenating the chunks in pose order.
+    the first chunk, and ``all_meet_bits`` (machines meeting the spec at every
+    pose of the chunk, ``np.packbits``) is folded by ``&`` into one array of
+    machines, so the parent holds one copy of the results plus the chunk in
+    flight instead of every chunk and then their concatenation (``N = 2^16``,
+    1000 poses: 1000 chunks each returning 917,504 flags in 114,688 bytes).
+    Placement and ``&`` are exact, so the result is bit-identical to
+    concatenating the chunks in pose order; :meth:`result` unpacks the flags
+    to ``all_meet`` (one bool per machine: ``n_rows`` of the parts).
     """
 
     def __init__(self, n_poses: int):
@@ -97,11 +100,11 @@ class ChunkMerger:
     def add(self, c: slice, part: dict) -> None:
         self.placed += c.stop - c.start
         for key, a in part.items():
-            if key == "all_meet":
+            if key in ("all_meet", "all_meet_bits"):  # bools (a checkpoint of an earlier version) or packed
                 if key in self.out:
                     self.out[key] &= a
                 else:
-                    self.out[key] = np.array(a, dtype=bool)
+                    self.out[key] = np.array(a, dtype=bool if key == "all_meet" else np.uint8)
             elif key == "sobol_conv":
                 conv = self.out.setdefault(key, {})
                 for n, arrays in a.items():
@@ -115,6 +118,9 @@ class ChunkMerger:
         if self.placed != self.n:  # pragma: no cover - the plan covers every pose exactly once
             raise RuntimeError(f"internal error: {self.placed} of {self.n} poses merged")
         out = dict(self.out)
+        if "all_meet_bits" in out:
+            flags = np.unpackbits(out.pop("all_meet_bits"), count=int(out["n_rows"][0])).astype(bool)
+            out["all_meet"] = flags & out["all_meet"] if "all_meet" in out else flags
         if "sobol_conv" in out:
             out["sobol_conv"] = {n: tuple(v[i] for i in range(len(v))) for n, v in out["sobol_conv"].items()}
         return out
@@ -142,6 +148,23 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
     if n_workers > 1:
         n_chunks = -(-n_chunks // n_workers) * n_workers
     return max(1, -(-n_poses // max(n_chunks, 1)))
+
+
+def task_designs(methods, tolerances, config, seeds, samples=None):
+    """The designs the tasks carry, and their rows: a :class:`Design` (its recipe) unless ``samples`` are arrays.
+
+    Without Sobol' the error statistics come from a plain random sample
+    ``"_stats"`` (seed ``"stats"``). Pre-drawn arrays (a plain dict) are
+    carried as they are.
+    """
+    if samples is None or isinstance(samples, Design):
+        recipe = samples.recipe if samples is not None else DesignRecipe.of(methods, tolerances, config, seeds)
+        X = Design(recipe.only(methods, **({} if "sobol" in methods else {"_stats": seeds["stats"]})))
+        return X, {m: X.n_rows(m) for m in X}
+    X = {m: samples[m] for m in methods}
+    if "sobol" not in X:
+        X["_stats"] = tolerances.sample(config.samples, np.random.default_rng(seeds["stats"]))
+    return X, {m: x.shape[0] for m, x in X.items()}
 
 
 def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed, *, labels, points,
@@ -179,17 +202,19 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     seeds = study_seeds(seed)
     active = tolerances.active
     D = int(active.sum())
-    X = dict(samples) if samples is not None else sample_methods(methods, tolerances, config, seeds)
-    X = {m: X[m] for m in methods}
-    if "sobol" not in X:
-        X["_stats"] = tolerances.sample(config.samples, np.random.default_rng(seeds["stats"]))
-    r_index = draw_resample_index(config.samples, config.bootstrap, seed=seeds["bootstrap"]) if "sobol" in X else None
+    X, rows_of = task_designs(methods, tolerances, config, seeds, samples)
+    # the tasks carry recipes (a few kB), not the sample matrices and the bootstrap indices: each process
+    # draws those once, bit-identical to the parent's draw (kinsens.montecarlo.designs); local loky workers
+    # receive the drawn design instead (its base matrices: no sampler to import in every worker)
+    if isinstance(X, Design) and config.backend == "loky":
+        X = X.carrying_sources()
+    r_index = ResampleRecipe.of(config.samples, config.bootstrap, seeds["bootstrap"]) if "sobol" in X else None
     pose_seeds = spawn(seeds["pose"], len(q))
     J = mech.jacobian(model, q)
     conv_sizes = []
     if config.convergence and "sobol" in X:
         conv_sizes = [config.samples // 2**k for k in (4, 3, 2, 1) if config.samples // 2**k >= 16]
-    rows = sum(x.shape[0] for x in X.values())
+    rows = sum(rows_of.values())
     if config.chunk_poses:
         size = config.chunk_poses
     else:
@@ -238,7 +263,7 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     all_meet = float(pp["all_meet"].mean()) if "all_meet" in pp else None
     return MCResult(model, tuple(methods), mech.source_names, tuple(mech.groups), outputs, tuple(labels),
                     np.asarray(points), pp, agg, conv, all_meet,
-                    {m: x.shape[0] for m, x in X.items()}, time.perf_counter() - t0,
+                    rows_of, time.perf_counter() - t0,
                     tuple(g.norm for g in mech.output_groups), tuple(mech.task_columns()),
                     tuple((g.norm, tuple(r)) for g, r in mech.group_rows()))
 
