@@ -122,7 +122,7 @@ def test_a_monte_carlo_worker_loads_no_heavy_module(tmp_path):
     import numpy as np
 
     from kinsens.montecarlo.designs import MCConfig
-    from kinsens.montecarlo.kernel import chunk_task
+    from kinsens.montecarlo.kernel import pose_chunk_task
     from kinsens.seeds import spawn
 
     from kinsens.montecarlo.designs import ResampleRecipe, sample_methods
@@ -137,9 +137,9 @@ def test_a_monte_carlo_worker_loads_no_heavy_module(tmp_path):
     tol, seeds = tolerance_set(mech.sources, linear=0.1, angular=0.1), study_seeds(3)
     # what a local loky task carries: the drawn design (no sampler needed in the worker), the bootstrap recipe
     X = task_designs(["sobol", "morris"], tol, cfg, seeds, sample_methods(["sobol", "morris"], tol, cfg, seeds))[0]
-    args = (mech, "closed-loop", q, mech.jacobian("closed-loop", q), tol.active, X.carrying_sources(),
-            ResampleRecipe.of(N, 10, seeds["bootstrap"]), spawn(np.random.SeedSequence(3), len(q)), cfg, [])
-    (tmp_path / "task.pkl").write_bytes(pickle.dumps((chunk_task, args)))
+    args = (mech, "closed-loop", (q, mech.jacobian("closed-loop", q), spawn(np.random.SeedSequence(3), len(q))),
+            tol.active, X.carrying_sources(), ResampleRecipe.of(N, 10, seeds["bootstrap"]), cfg, [])
+    (tmp_path / "task.pkl").write_bytes(pickle.dumps((pose_chunk_task, args)))
     heavy = ("SALib", "scipy.stats", "pandas", "matplotlib", "dask")
     code = (f"import pickle, sys; f, a = pickle.load(open({str(tmp_path / 'task.pkl')!r}, 'rb')); r = f(*a); "
             f"assert 'sobol_ST' in r and 'morris_mu_star' in r; print([m for m in {heavy!r} if m in sys.modules])")

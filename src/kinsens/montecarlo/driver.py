@@ -39,7 +39,7 @@ from kinsens.montecarlo.designs import (
     MCConfig,
     ResampleRecipe,
 )
-from kinsens.montecarlo.kernel import chunk_task, linear_contributions
+from kinsens.montecarlo.kernel import linear_contributions, pose_chunk_task
 from kinsens.montecarlo.result import (
     MCResult,
     aggregate,
@@ -150,12 +150,6 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
     return max(1, -(-n_poses // max(n_chunks, 1)))
 
 
-def _chunk_task(mech, model, poses, active, X, r_index, config, conv_sizes):
-    """:func:`~kinsens.montecarlo.kernel.chunk_task` of ``poses = (q, J, pose_seeds)`` (a chunk's own arguments)."""
-    q, J, pose_seeds = poses
-    return chunk_task(mech, model, q, J, active, X, r_index, pose_seeds, config, conv_sizes)
-
-
 def task_designs(methods, tolerances, config, seeds, samples=None):
     """The designs the tasks carry, and their rows: a :class:`Design` (its recipe) unless ``samples`` are arrays.
 
@@ -237,7 +231,7 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
         checkpoint.reused += len(plan) - len(todo)
     # the chunk's own poses, Jacobians and seeds travel together in one tuple: joblib's dask backend scatters
     # every weakref-able argument over 1 kB (a round trip through the scheduler each) but sends a tuple inline
-    tasks = (delayed(_chunk_task)(mech, model, (q[c], J[c], pose_seeds[c]), active, X, r_index, config, conv_sizes)
+    tasks = (delayed(pose_chunk_task)(mech, model, (q[c], J[c], pose_seeds[c]), active, X, r_index, config, conv_sizes)
              for c in todo)
     merged = ChunkMerger(len(q))
     for c, part in plan:

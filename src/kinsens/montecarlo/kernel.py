@@ -19,7 +19,7 @@ from kinsens.montecarlo.designs import POINT_METHODS, Design, resample_index, ro
 from kinsens.seeds import seed_int
 
 __all__ = ['CAPABILITY_PERCENTILES', 'FK_ROWS', 'linear_contributions', 'error_outputs', 'exact_errors', 'chunk_task',
-           'point_method']
+           'point_method', 'pose_chunk_task']
 
 #: percentiles of the signed error per direction (the percentile-based capability, ISO 22514-2: the normal
 #: ±3σ points and the median)
@@ -154,6 +154,14 @@ def reused_temporaries():
             except ValueError:  # pragma: no cover - a malformed variable: glibc ignored it too
                 pass
             lib.malloc_trim(0)
+
+
+def pose_chunk_task(mech, model, poses, active, methods_X, r_index, cfg, conv_sizes):
+    """:func:`chunk_task` of ``poses = (q, J, pose_seeds)``, the chunk's own arguments in one tuple (what the
+    driver sends: joblib's dask backend sends a tuple inline, where it would scatter each array). Defined here,
+    so that a worker unpickling the task imports this module only, not the driver (and pandas)."""
+    q, J, pose_seeds = poses
+    return chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes)
 
 
 def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes):
