@@ -309,16 +309,16 @@ def _fit(fig, top=(), gap=LAYOUT_PAD, pad=LAYOUT_PAD):
         cell_h = max((H - bottom - top_m - (nrows - 1) * hgap) / nrows, 0.3)
         fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top_m / H,
                             wspace=wgap / cell_w, hspace=hgap / cell_h)
-    for a in grid:
-        _fix_ticks(a)
 
 
 def _fix_ticks(ax) -> None:
-    """Fix the major ticks of the linear axes of ``ax`` (and its inset axes) to those inside the view, now that
-    the layout (and so the locator's choice) is final: matplotlib creates a Tick (three lines, two texts) for
-    every location a locator returns, one step past each end included, and draws only those inside."""
+    """Fix the major ticks of the linear axes of ``ax`` (and its inset axes) to those inside the view, the
+    figure being final (:func:`save_png`): matplotlib creates a Tick (three lines, two texts) for every location
+    a locator returns, one step past each end included, and draws only those inside."""
     from matplotlib.ticker import FixedLocator, NullLocator
 
+    if ax.get_aspect() != "auto":
+        ax.apply_aspect()  # the limits (or the box) as drawn
     for axis in (ax.xaxis, ax.yaxis):
         loc = axis.get_major_locator()
         if isinstance(loc, (FixedLocator, NullLocator)) or axis.get_scale() != "linear":
@@ -554,6 +554,8 @@ def save_png(fig, path, dpi: int = DPI) -> None:
 
     canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
     fig.set_dpi(dpi)
+    for ax in fig.axes:  # the figure is final: no tick objects for the locations outside the view
+        _fix_ticks(ax)
     canvas.draw()
     rgb = Image.frombytes("RGB", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBX")  # alpha dropped
     img = rgb.quantize(256, method=Image.Quantize.FASTOCTREE)
