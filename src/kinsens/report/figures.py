@@ -346,11 +346,13 @@ def _cells(ax, values, x_edges=None, y_edges=None, **kwargs):
 
 
 def _bars(ax, pos, length, width, *, base=0.0, err=None, horizontal=False, capsize=0.0, error_kw=None,
-          label=None, **style):
+          label=None, errors=None, **style):
     """Bars centred at ``pos`` from ``base`` to ``base + length`` (NaN: no bar), as one PolyCollection, with
     symmetric error bars ``err`` (black, as ``ax.bar``'s): the chart ``ax.bar`` / ``ax.barh`` draw, but one
     artist instead of a Rectangle patch per bar (each of which updates the data limits when it is added).
-    ``style``: PolyCollection properties (``facecolor``, ``edgecolor``, ``linewidth``, ``alpha``)."""
+    ``style``: PolyCollection properties (``facecolor``, ``edgecolor``, ``linewidth``, ``alpha``). With a list
+    ``errors``, the error bars are appended to it, to be drawn with those of other bars in one call
+    (:func:`_error_bars`)."""
     from matplotlib.collections import PolyCollection
 
     pos = np.asarray(pos, dtype=float)
@@ -367,14 +369,25 @@ def _bars(ax, pos, length, width, *, base=0.0, err=None, horizontal=False, capsi
     (col.sticky_edges.x if horizontal else col.sticky_edges.y).extend(np.unique(base[ok]).tolist())
     ax.add_collection(col, autolim=True)
     if err is not None:
-        e = np.nan_to_num(np.asarray(err, dtype=float)[ok])
-        kw = {"fmt": "none", "ecolor": "k", "capsize": capsize, **(error_kw or {})}
-        if horizontal:
-            ax.errorbar(end[ok], pos[ok], xerr=e, **kw)
+        bars = (pos[ok], end[ok], np.nan_to_num(np.asarray(err, dtype=float)[ok]))
+        if errors is None:
+            _error_bars(ax, [bars], horizontal=horizontal, capsize=capsize, error_kw=error_kw)
         else:
-            ax.errorbar(pos[ok], end[ok], yerr=e, **kw)
+            errors.append(bars)
     ax.autoscale_view()
     return col
+
+
+def _error_bars(ax, bars, *, horizontal=False, capsize=0.0, error_kw=None) -> None:
+    """Black symmetric error bars at the ends of bars: ``bars`` a list of (positions, ends, half-widths)."""
+    if not bars:
+        return
+    pos, end, err = (np.concatenate(parts) for parts in zip(*bars))
+    kw = {"fmt": "none", "ecolor": "k", "capsize": capsize, **(error_kw or {})}
+    if horizontal:
+        ax.errorbar(end, pos, xerr=err, **kw)
+    else:
+        ax.errorbar(pos, end, yerr=err, **kw)
 
 
 def index_bars(indices, which: str = "G"):
@@ -744,10 +757,12 @@ def sobol_bars(gsa, aggregation: str = "gamboa"):
         sub = df[df["output"] == out]
         srcs = list(dict.fromkeys(sub["source"]))
         xpos = np.arange(len(srcs))
+        errors = []
         for c, (m, idx) in enumerate(combos):
             s = sub[(sub["model"] == m) & (sub["index"] == idx)].set_index("source").loc[srcs]
-            _bars(ax, xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, err=s["conf"], capsize=2,
+            _bars(ax, xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, err=s["conf"], errors=errors,
                   facecolor=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx == "ST" else 0.55, label=f"{m} {idx}")
+        _error_bars(ax, errors, capsize=2)
         ax.set_xticks(xpos, srcs, rotation=45)
         ax.set_ylabel(f"Sobol index ({out})")
         ax.set_ylim(bottom=0)
@@ -1483,11 +1498,13 @@ def efast_delta_bars(gsa, output: str = "norm"):
         xpos = np.arange(len(srcs))
         combos = [(m, i) for m in models for i in idxs]
         width = 0.8 / len(combos)
+        errors = []
         for c, (m, idx) in enumerate(combos):
             s = sub[(sub["model"] == m) & (sub["index"] == idx)].set_index("source").reindex(srcs)
             _bars(a, xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, err=s["conf"].fillna(0),
-                  capsize=2, facecolor=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx != "S1" else 0.55,
+                  errors=errors, facecolor=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx != "S1" else 0.55,
                   label=f"{m} {'δ' if idx == 'delta' else idx}")
+        _error_bars(a, errors, capsize=2)
         a.set_xticks(xpos, srcs, rotation=45)
         a.set_ylabel(f"{'eFAST' if meth == 'efast' else 'delta'} index ({output})")
         a.set_ylim(bottom=0)
