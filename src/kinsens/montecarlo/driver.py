@@ -190,9 +190,11 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     seed : int, SeedSequence or None
         The study seed; every sample and bootstrap index is derived from it.
     labels, points : pose labels and nominal positions (mm)
-    samples : dict, optional
-        Pre-drawn designs from :func:`sample_methods` (so several models share
-        the same machines); drawn here if omitted.
+    samples : Design or dict, optional
+        The designs of :func:`~kinsens.montecarlo.designs.sample_methods` (so
+        several models share the same machines: the tasks carry its recipe and
+        every worker draws the arrays once), or a dict of arrays (carried with
+        every task as they are); the study's own recipe if omitted.
     checkpoint : Checkpoint, optional
         Finished pose ranges of this ``job`` are taken from it, and every new
         one is saved to it as it arrives (a killed run resumes; the result is

@@ -25,8 +25,8 @@ __all__ = ['CAPABILITY_PERCENTILES', 'FK_ROWS', 'linear_contributions', 'error_o
 #: ±3σ points and the median)
 CAPABILITY_PERCENTILES = (0.135, 50.0, 99.865)
 #: sample rows per call of a mechanism's exact map: its per-machine temporaries (PAR2: ~15 float64 per row of
-#: perturbed parameters) are bounded by this instead of by the whole design (N = 2^16, 14 sources: 917,504 rows,
-#: 169 MB traced at one pose in one call, 2^16 rows at a time: the errors plus ~12 MB)
+#: perturbed parameters) are bounded by this instead of by the whole design (flagship at N = 2^16: 917,504 rows,
+#: 169 MB traced at one pose in one call; 2^16 rows at a time: the errors plus ~12 MB)
 FK_ROWS = 2**16
 
 def linear_contributions(J, std):
@@ -113,7 +113,7 @@ def _glibc():
         return None
     try:
         lib = ctypes.CDLL(None)
-        lib.mallopt, lib.malloc_trim  # noqa: B018 - glibc (musl has no malloc_trim)
+        lib.mallopt, lib.malloc_trim  # noqa: B018 - glibc's, or none
     except (OSError, AttributeError):  # pragma: no cover - not glibc
         return None
     return lib
