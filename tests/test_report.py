@@ -399,8 +399,9 @@ def test_glossary_defines_the_vocabulary(mc):
     assert 'id="glossary"' in page and 'href="#glossary"' in page
     terms = " ".join(GLOSSARY)
     for word in ("confirmed", "refuted", "unresolved", "added", "resolved", "tied", "worst pose", "Sobol S1 / ST",
-                 "Gamboa", "Kendall", "Jaccard", "μ*", "unit group", "vital set", "RSS", "G_z", "linearised"):
+                 "Gamboa", "Kendall", "Jaccard", "μ*", "unit group", "vital set", "RSS", "G_z"):
         assert word in terms, word
+    assert "linearised model" in GLOSSARY["unit group"]  # 'linear sources' vs the linearised model
     assert ctx.out.joinpath("report.html").is_file()
 
 
