@@ -752,6 +752,25 @@ class _Stage:
             self.log(f"{self.name} done in {dt:.2f} s" + (f" ({self.what})" if self.what else ""))
 
 
+def _before_monte_carlo(ctx, spec, timings, log, quick) -> None:
+    """The stages before the Monte-Carlo: deterministic indices, early refusals, calibration, precision design."""
+    if spec.methods:
+        ctx.mc_design_samples = min(spec.mc_samples, 512) if quick else spec.mc_samples
+    with _Stage(timings, "deterministic", log, "the paper's indices"):
+        _deterministic(ctx)
+        ctx.vital_mask = _vital(ctx)
+    if spec.robustness and spec.robustness["fig14_tolerance"] is not None:  # refused before the long stages
+        _check_fig14_setting(ctx)
+    if spec.calibration:  # before the long stages: a measurement set too small is refused within seconds
+        with _Stage(timings, "calibration", log):
+            _calibration(ctx, spec.calibration)
+    with _Stage(timings, "design", log, "precision design"):
+        from kinsens.mechanisms.compiled import numpy_paths
+
+        with numpy_paths():  # a few 10^5 evaluations in this process: not worth loading numba here
+            _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
+
+
 def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoint=None,
              light: bool = False) -> StudyResult:
     timings: dict = {}
@@ -772,21 +791,11 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
             .carrying_sources() if ws else None
         resamples = ResampleRecipe.of(cfg.samples, cfg.bootstrap, seeds["bootstrap"]) if "sobol" in ws else None
         warm = start_workers(ctx.mechanism, spec.models, ctx.workspace.q, cfg, design, resamples)
-    if spec.methods:
-        ctx.mc_design_samples = min(spec.mc_samples, 512) if quick else spec.mc_samples
-    with _Stage(timings, "deterministic", log, "the paper's indices"):
-        _deterministic(ctx)
-        ctx.vital_mask = _vital(ctx)
-    if spec.robustness and spec.robustness["fig14_tolerance"] is not None:  # refused before the long stages
-        _check_fig14_setting(ctx)
-    if spec.calibration:  # before the long stages: a measurement set too small is refused within seconds
-        with _Stage(timings, "calibration", log):
-            _calibration(ctx, spec.calibration)
-    with _Stage(timings, "design", log, "precision design"):
-        from kinsens.mechanisms.compiled import numpy_paths
-
-        with numpy_paths():  # a few 10^5 evaluations in this process: not worth loading numba here
-            _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
+    try:
+        _before_monte_carlo(ctx, spec, timings, log, quick)
+    except BaseException:
+        warm.discard()  # a study refused before the Monte-Carlo: the warm-up ends quietly (no cancelled tasks)
+        raise
     if spec.methods:
         with _Stage(timings, "monte_carlo", log, ", ".join(spec.methods)):
             warm.wait()

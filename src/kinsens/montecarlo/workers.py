@@ -65,6 +65,13 @@ class Warmup:
         out, self._outputs = self._outputs, None
         return [] if out is None else list(out)
 
+    def discard(self) -> None:
+        """Let the tasks finish, ignoring their outcome (a run that failed before it needed the workers)."""
+        try:
+            self.wait()
+        except Exception:  # noqa: BLE001 - the run's own error is the one to report
+            pass
+
 
 def start_workers(mech, models, q, config, design=None, resamples=None) -> Warmup:
     """Start the workers of ``config`` (loky, more than one job) warming up; a no-op otherwise.
