@@ -275,6 +275,7 @@ def _fit(fig, top=(), gap=LAYOUT_PAD, pad=LAYOUT_PAD):
             anchor = a.transAxes.inverted().transform(leg.get_bbox_to_anchor().get_points())
             if anchor[:, 1].max() < 0:
                 below[a] = leg
+    params = None
     for k in range(4):  # the tick locators and the legend anchors depend on the panel sizes
         L, R, B, T = [0.0] * ncols, [0.0] * ncols, [0.0] * nrows, [0.0] * nrows
         for a in grid:
@@ -307,8 +308,12 @@ def _fit(fig, top=(), gap=LAYOUT_PAD, pad=LAYOUT_PAD):
         hgap = max([B[r] + T[r + 1] + gap for r in range(nrows - 1)], default=0.0)
         cell_w = max((W - left - right - (ncols - 1) * wgap) / ncols, 0.3)
         cell_h = max((H - bottom - top_m - (nrows - 1) * hgap) / nrows, 0.3)
-        fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top_m / H,
-                            wspace=wgap / cell_w, hspace=hgap / cell_h)
+        new = {"left": left / W, "right": 1 - right / W, "bottom": bottom / H, "top": 1 - top_m / H,
+               "wspace": wgap / cell_w, "hspace": hgap / cell_h}
+        if params is not None and all(abs(new[key] - params[key]) < 1e-4 for key in new):
+            break  # converged: this pass placed everything for the panels as they are
+        params = new
+        fig.subplots_adjust(**new)
 
 
 def _fix_ticks(ax) -> None:
