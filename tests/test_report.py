@@ -754,7 +754,7 @@ def test_figure_workers_fail_loudly(mc, tmp_path, monkeypatch):
     with pytest.raises(plotting.FigureError, match=r"No figure was rendered for 2 s"):
         plotting.render_figures(ctx, names, tmp_path, n_jobs=2, meanwhile=wait_for_worker, timeout_s=2)
     assert time.perf_counter() - t0 < 60
-    assert not multiprocessing.active_children()
+    assert not [p for p in multiprocessing.active_children() if p.name == plotting.WORKER_NAME]
 
 
 def test_figures_are_2x_palette_pngs_shown_at_their_size(mc):

@@ -604,6 +604,8 @@ def _render_one(jobs, name, folder, dpi) -> None:
     save_png(fig, f"{folder}/{name}.png", dpi)
 
 
+#: the name of a forked figure worker process
+WORKER_NAME = "kinsens-figure-worker"
 #: the figures of the rendering in progress, inherited by the forked workers: (jobs, names, folder, dpi, counter)
 _FORKED = None
 
@@ -685,7 +687,7 @@ def _render_forked(jobs, names, folder, dpi, n_proc, meanwhile, timeout_s) -> li
                                     category=DeprecationWarning)
             for _ in range(n_proc - 1):
                 recv, send = mp.Pipe(duplex=False)
-                p = mp.Process(target=_worker, args=(send,), daemon=True)
+                p = mp.Process(target=_worker, args=(send,), daemon=True, name=WORKER_NAME)
                 p.start()
                 send.close()
                 procs.append(p)
