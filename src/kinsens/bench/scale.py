@@ -376,6 +376,7 @@ def projection_lines(c: dict) -> list[str]:
           f"{v['parent_results_bytes'] / 1e9:.2f} GB kept by the parent), are placed in pose order as they arrive "
           f"(exact copies, no arithmetic) and aggregated once in the parent. At {max(c['projection'], key=int)} "
           f"cores the first bottleneck is now the {first}"
-          + (" (the tasks pass one at a time through the scheduler: fewer, larger tasks or a faster "
-             "scheduler shorten it)." if p1["first_bottleneck"] == "scheduler" else ".")]
+          + (" (the per-task overhead measured on the local cluster, taken as serial at the scheduler: fewer, "
+             "larger tasks would shorten it, but a chunk is one pose at this size to bound the workers' "
+             "memory)." if p1["first_bottleneck"] == "scheduler" else ".")]
     return L
