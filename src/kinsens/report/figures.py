@@ -84,27 +84,22 @@ def _metrics_renderer(dpi: float):
 
 def _text_wh(s: str, prop, dpi: float) -> tuple[float, float]:
     """Width and height (in) of the box matplotlib draws the text ``s`` in (one or more lines, unrotated)."""
-    return _text_wh_cached(s, prop, dpi, matplotlib.rcParams["text.hinting"],
-                           matplotlib.rcParams["text.hinting_factor"])
+    key = (prop, dpi, matplotlib.rcParams["text.hinting"], matplotlib.rcParams["text.hinting_factor"])
+    _, lp_h, lp_d = _line_metrics("lp", *key)
+    lines = [_line_metrics(line, *key) if line else (0.0, 0.0, 0.0) for line in s.split("\n")]
+    w = max(m[0] for m in lines)
+    h = max(lines[0][1], lp_h)
+    for _, lh, ld in lines[1:]:
+        h += max((lp_h - lp_d) * 1.2, (lh - ld) * 1.2) + max(0.0, ld - lp_d)
+    return w / dpi, h / dpi
 
 
 @functools.lru_cache(maxsize=16384)
-def _text_wh_cached(s: str, prop, dpi: float, hinting, hinting_factor) -> tuple[float, float]:
+def _line_metrics(line: str, prop, dpi: float, hinting, hinting_factor) -> tuple[float, float, float]:
+    """Width, height and descent (pixels) of one line of text, as the Agg renderer measures it."""
     from matplotlib import cbook
 
-    r = _metrics_renderer(dpi)
-
-    def m(line):
-        return r.get_text_width_height_descent(line, prop, ismath=cbook.is_math_text(line))
-
-    _, lp_h, lp_d = m("lp")
-    lines = s.split("\n")
-    w = max(m(line)[0] if line else 0.0 for line in lines)
-    h = max(m(lines[0])[1] if lines[0] else 0.0, lp_h)
-    for line in lines[1:]:
-        lh, ld = m(line)[1:] if line else (0.0, 0.0)
-        h += max((lp_h - lp_d) * 1.2, (lh - ld) * 1.2) + max(0.0, ld - lp_d)
-    return w / dpi, h / dpi
+    return _metrics_renderer(dpi).get_text_width_height_descent(line, prop, ismath=cbook.is_math_text(line))
 
 
 def _box(text, s=None) -> tuple[float, float]:
