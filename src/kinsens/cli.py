@@ -153,7 +153,9 @@ def _cmd_run(args) -> int:
             else:
                 check_scheduler(scheduler, SCHEDULER_TIMEOUT_S, path=spec.path, section="run", key="scheduler")
         mech = spec.build_mechanism()
-        est = estimate(spec, mech, samples=args.samples, quick=args.quick, n_jobs=n_jobs, backend=backend)
+        # the measured FK rate (for the wall-time estimate) only where it is printed: it costs ~1 s
+        est = estimate(spec, mech, samples=args.samples, quick=args.quick, n_jobs=n_jobs, backend=backend,
+                       measure=args.dry_run)
         if args.dry_run:
             print(est.text())
         check_memory(est, limit, spec.path, source=source)
