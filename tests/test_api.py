@@ -176,3 +176,29 @@ def test_example_script_runs(tmp_path):
     assert "vital" in r.stdout and (tmp_path / "flagship" / "report.html").is_file()
     lines = [ln for ln in (ROOT / "examples" / "flagship.py").read_text().splitlines() if ln.strip()]
     assert len(lines) <= 30
+
+
+def test_background_work_runs_in_a_thread_during_the_monte_carlo(tmp_path):
+    """run_study imports the report modules while its Monte-Carlo waits for the workers; a failure there is
+    raised in the caller once the stage has joined the thread."""
+    import threading
+    import time
+
+    from kinsens import pipeline
+
+    (tmp_path / "s.toml").write_text(MC_STUDY)
+    spec = kinsens.load_study(tmp_path / "s.toml").spec
+    cfg = pipeline.mc_config(spec, n_jobs=2, quick=True)
+    seen = []
+    ctx = pipeline._compute(spec, cfg, time.perf_counter(), quick=True, scheduler=None,
+                            during_monte_carlo=lambda: seen.append(threading.current_thread().name))
+    assert seen == ["kinsens-background"] and "gsa" in ctx.frames
+
+    def fail():
+        raise RuntimeError("import failed")
+
+    side = pipeline._Background(fail)
+    side.join()
+    with pytest.raises(RuntimeError, match="import failed"):
+        side.raise_error()
+    pipeline._Background(None).raise_error()  # nothing to run: nothing raised

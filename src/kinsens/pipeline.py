@@ -716,7 +716,8 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
         ckpt = Checkpoint(checkpoint_folder(dest.path), study_key(spec, cfg, __version__))
         if fresh:
             ckpt.remove()
-        ctx = _compute(spec, cfg, t0, quick=quick, scheduler=scheduler, checkpoint=ckpt)
+        ctx = _compute(spec, cfg, t0, quick=quick, scheduler=scheduler, checkpoint=ckpt,
+                       during_monte_carlo=_import_report_modules if figures else None)
         if ckpt.reused:
             log(f"resumed: {ckpt.reused} of {ckpt.total} Monte-Carlo pose ranges reused from {ckpt.folder}")
         ctx.out = write_outputs(ctx, dest, figures=figures, log=None if quiet else log)
@@ -771,8 +772,47 @@ def _before_monte_carlo(ctx, spec, timings, log, quick) -> None:
             _design(ctx, monte_carlo=bool(spec.methods), n_samples=ctx.mc_design_samples)
 
 
+def _import_report_modules() -> None:
+    """Import the figure and report modules (matplotlib, ~0.5 s): what :func:`write_outputs` needs first."""
+    import kinsens.report.figures  # noqa: F401
+    import kinsens.report.html  # noqa: F401
+
+
+class _Background:
+    """``fn()`` in a daemon thread (nothing if ``fn`` is None); :meth:`join` waits, :meth:`raise_error` re-raises."""
+
+    def __init__(self, fn):
+        self.error = None
+        self.thread = None
+        if fn is not None:
+            import threading
+
+            def run():
+                try:
+                    fn()
+                except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+                    self.error = exc
+
+            self.thread = threading.Thread(target=run, name="kinsens-background", daemon=True)
+            self.thread.start()
+
+    def join(self) -> None:
+        if self.thread is not None:
+            self.thread.join()
+
+    def raise_error(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+
 def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoint=None,
-             light: bool = False) -> StudyResult:
+             light: bool = False, during_monte_carlo=None) -> StudyResult:
+    """The computation of a study (every stage before the outputs).
+
+    ``during_monte_carlo`` (a callable or None) runs in a thread of this process while the Monte-Carlo
+    stage waits for its workers (e.g. :func:`_import_report_modules`: the imports the outputs need, off the
+    critical path); it is joined before the stage ends, and an error in it is raised then.
+    """
     timings: dict = {}
     log = _progress_log(cfg.progress and not light)  # a robustness rerun reports per geometry instead
     with _Stage(timings, "prepare", log):
@@ -783,14 +823,14 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
         from kinsens.montecarlo.workers import start_workers
 
         from kinsens.montecarlo.designs import ResampleRecipe
-        from kinsens.montecarlo.driver import task_designs
 
         ws = [m for m in spec.methods if m in WORKSPACE_METHODS]
-        seeds = study_seeds(spec.seed)  # the designs the workspace chunk tasks will carry, drawn in the warm-up
-        design = task_designs(ws, ctx.tolerances, cfg, seeds, sample_methods(ws, ctx.tolerances, cfg, seeds))[0] \
-            .carrying_sources() if ws else None
-        resamples = ResampleRecipe.of(cfg.samples, cfg.bootstrap, seeds["bootstrap"]) if "sobol" in ws else None
-        warm = start_workers(ctx.mechanism, spec.models, ctx.workspace.q, cfg, design, resamples)
+        resamples = ResampleRecipe.of(cfg.samples, cfg.bootstrap, study_seeds(spec.seed)["bootstrap"]) \
+            if "sobol" in ws else None
+        # no design in the warm-up tasks: pickling a carried design draws it here first (scipy.stats and SALib,
+        # ~1.3 s), and the workers would wait for that instead of loading their kernels meanwhile; the chunk
+        # tasks carry the drawn design (run_monte_carlo)
+        warm = start_workers(ctx.mechanism, spec.models, ctx.workspace.q, cfg, None, resamples)
     try:
         _before_monte_carlo(ctx, spec, timings, log, quick)
     except BaseException:
@@ -800,11 +840,14 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
         with _Stage(timings, "monte_carlo", log, ", ".join(spec.methods)):
             warm.wait()
             client = _dask_client(scheduler or spec.scheduler) if cfg.backend == "dask" else None
+            side = _Background(during_monte_carlo if cfg.n_jobs != 1 else None)
             try:
                 _monte_carlo(ctx, cfg, checkpoint)
             finally:
+                side.join()  # before any fork (the figure workers) and before an error propagates
                 if client is not None:
                     client.close()
+            side.raise_error()
     with _Stage(timings, "compare", log, "rankings, verdict, design review"):
         _compare(ctx, light)
     if spec.allocation and not light:
@@ -878,9 +921,11 @@ def write_outputs(ctx: StudyResult, dest: OutputFolder, figures: bool = True, lo
 
         def csvs():
             for key, frame in ctx.frames.items():
-                # mtime 0: the gzip bytes depend on the table only
+                # mtime 0: the gzip bytes depend on the table only; level 6 (zlib's default) instead of
+                # gzip's 9: the flagship's gsa_poses 3.4x faster (0.07 s against 0.23 s) for 1.3 % more bytes
                 frame.to_csv(tmp / csv_name(key), index=False, float_format=CSV_FLOAT_FORMAT,
-                             compression={"method": "gzip", "mtime": 0} if key in COMPRESSED else None)
+                             compression={"method": "gzip", "mtime": 0, "compresslevel": 6}
+                             if key in COMPRESSED else None)
 
         def write_manifest() -> dict:
             manifest = _manifest(ctx)
