@@ -415,3 +415,49 @@ def test_chunk_tasks_keep_temporaries_for_reuse_and_give_them_back_where_asked(m
     monkeypatch.setattr(kernel, "_LIBC", None)  # not glibc: nothing
     with kernel.reused_temporaries():
         pass
+
+
+def _mapped(a) -> bool:
+    """Whether ``a`` (an array) is backed by a file mapping (a joblib memmap or a view of one)."""
+    import mmap
+
+    while a is not None:
+        if isinstance(a, (np.memmap, mmap.mmap)):
+            return True
+        a = getattr(a, "base", None)
+    return False
+
+
+def _received_mapped(design) -> list:
+    """In a worker: which kept sources of ``design`` (as received by this task) are file-mapped."""
+    from kinsens.montecarlo.designs import SaltelliRows, design_sources
+
+    src = design_sources(design.recipe)
+    arrays = [a for x in src.values() for a in ((x.A, x.B) if isinstance(x, SaltelliRows) else (x,))]
+    return [_mapped(a) for a in arrays]
+
+
+def test_workers_keep_no_memory_map_of_a_carried_design(par2):
+    """A carried design larger than joblib's max_nbytes arrives as memmaps; a worker keeps in-memory copies (the
+    same bits), so that joblib can delete its temporary files when the parallel call ends instead of retrying
+    for ~1.1 s."""
+    from joblib import Parallel, delayed
+
+    from kinsens.montecarlo.designs import SaltelliRows, design_sources, sample_methods
+    from kinsens.montecarlo.driver import task_designs
+    from kinsens.seeds import study_seeds
+
+    tol = tolerance_set(par2.sources, linear=0.1, angular=0.1)
+    cfg = MCConfig(samples=16384, n_jobs=2)  # A and B: 16384 x 12 floats, 1.6 MB each (> 1 MB)
+    seeds = study_seeds(3)
+    design = task_designs(["sobol"], tol, cfg, seeds, sample_methods(["sobol"], tol, cfg, seeds))[0]
+    parent = design_sources(design.recipe)["sobol"]
+    assert isinstance(parent, SaltelliRows) and parent.A.nbytes > 2**20
+    got = Parallel(n_jobs=2, backend="loky", max_nbytes="1M")(
+        delayed(_received_mapped)(design.carrying_sources()) for _ in range(4))
+    assert got == [[False, False]] * 4
+    # the copies are the parent's bits
+    bits = Parallel(n_jobs=2, backend="loky", max_nbytes="1M")(
+        delayed(lambda d: design_sources(d.recipe)["sobol"].A.tobytes())(design.carrying_sources())
+        for _ in range(2))
+    assert all(b == parent.A.tobytes() for b in bits)

@@ -352,11 +352,28 @@ def design_sources(recipe: DesignRecipe) -> dict:
         return got if got is not None else _cached_design(recipe)
 
 
+def _own(x):
+    """A read-only in-memory copy of a received source (an array or :class:`SaltelliRows`)."""
+    if isinstance(x, SaltelliRows):
+        return SaltelliRows(_own(x.A), _own(x.B), x.member, x.second_order, x.n_sources, x.columns)
+    c = np.array(x)
+    c.flags.writeable = False
+    return c
+
+
 def _received_design(recipe: DesignRecipe, sources: dict) -> Design:
-    """Unpickling a :meth:`Design.carrying_sources`: keep its drawn sources for this process' chunk tasks."""
+    """Unpickling a :meth:`Design.carrying_sources`: keep its drawn sources for this process' chunk tasks.
+
+    The first task of a recipe leaves a copy in this process (the same bits); later tasks' sources are
+    dropped with the task. Kept as they came, arrays larger than joblib's ``max_nbytes`` would be joblib's
+    memory maps, whose temporary files then stay in use after the last task, and the parent would wait
+    ~1.1 s at the end of every parallel call (joblib retries deleting its temporary folder 10 times, 0.1 s
+    apart; measured: the Monte-Carlo stage at N = 16384 took 4.9 s instead of 3.9 s).
+    """
     with _LOCK:
-        _RECEIVED.clear()
-        _RECEIVED[recipe] = sources
+        if recipe not in _RECEIVED:
+            _RECEIVED.clear()
+            _RECEIVED[recipe] = {m: _own(x) for m, x in sources.items()}
     return Design(recipe)
 
 
