@@ -248,7 +248,7 @@ def bench_settings(quick: bool) -> BenchSettings:
                              calibration_loop_machines=2)
     return BenchSettings(quick=False, repeats=5, fk_samples=4096, fk_python_rows=1000, fk_fsolve_rows=10,
                          sobol_samples=4096, sobol_salib_outputs=6, study_samples=None, study_quick=False,
-                         study_repeats=2, baseline_poses=15, scaling_samples=(2048, 4096, 8192, 16384),
+                         study_repeats=3, baseline_poses=15, scaling_samples=(2048, 4096, 8192, 16384),
                          speedup_repeats=3, memory_samples=2**16, memory_grid=(40, 25), probe_seconds=1.0,
                          closure_samples=1024, hexapod_poses=None, hexapod_samples=4096, hexapod_fsolve_rows=8,
                          hexapod_study_quick=False, hexapod_study_samples=None, calibration_machines=4096, calibration_loop_machines=16)
@@ -1146,8 +1146,11 @@ def _case_sobol(s: BenchSettings, spec, ctx) -> dict:
 # case 3: whole study vs the plain SALib pipeline
 # --------------------------------------------------------------------------- #
 def _case_study(s: BenchSettings, spec, study_path: Path) -> dict:
-    runs = [_run_child("study", {"study": str(study_path), "samples": s.study_samples, "quick": s.study_quick})
-            for _ in range(s.study_repeats)]
+    args = {"study": str(study_path), "samples": s.study_samples, "quick": s.study_quick}
+    # timed runs without the memory sampler (it reads /proc/<pid>/smaps_rollup of every process of the tree
+    # every 50 ms: measured 0.2-1.2 s more on the flagship's ~8 s), then one sampled run for the memory figures
+    runs = [_run_child("study", args, sample_memory=False) for _ in range(s.study_repeats)]
+    mem_run = _run_child("study", args)
     from kinsens.pipeline import mc_config, prepare
 
     ctx = prepare(spec)
@@ -1161,13 +1164,14 @@ def _case_study(s: BenchSettings, spec, study_path: Path) -> dict:
     measured = sum(base[m]["sample_s"] + base[m]["evaluate_s"] + base[m]["analyse_s"] for m in models)
     extrap = sum(base[m]["sample_s"] + scale * (base[m]["evaluate_s"] + base[m]["analyse_s"]) for m in models)
     t_k = [r["wall_s"] for r in runs]
-    mem_k = [_peak_gb(r) for r in runs]
+    mem_k = [_peak_gb(mem_run)]
     fig = {
         "kinsens_study": stats(t_k, "s"),
         "kinsens_study_process": stats([r["process_wall_s"] for r in runs], "s"),
+        "kinsens_study_memory_sampled": stats([mem_run["wall_s"]], "s"),
         "kinsens_peak_rss": stats(mem_k, "GB"),
-        "kinsens_peak_tree_pss": stats([r.get("tree_pss_kb", float("nan")) / 1024**2 for r in runs], "GB"),
-        "kinsens_peak_process_rss": stats([r.get("process_peak_kb", float("nan")) / 1024**2 for r in runs], "GB"),
+        "kinsens_peak_tree_pss": stats([mem_run.get("tree_pss_kb", float("nan")) / 1024**2], "GB"),
+        "kinsens_peak_process_rss": stats([mem_run.get("process_peak_kb", float("nan")) / 1024**2], "GB"),
         "salib_measured_subset": stats([measured], "s"),
         "salib_extrapolated": stats([extrap], "s"),
         "salib_peak_rss_subset": stats([_peak_gb(base)], "GB"),
@@ -1743,7 +1747,9 @@ def _notes_study(report, c, t, notes):
         f"kinsens: `run_study` on `{Path(se['study']).name}` in a subprocess (N = {se['samples']}"
         f"{', quick' if se['quick'] else ''}, n_jobs = {se['kinsens_n_jobs']}, methods "
         f"{', '.join(se['kinsens_methods'])}, both models, deterministic indices, design review, figures); "
-        f"time measured inside the child around `run_study`. Baseline: SALib `ProblemSpec` "
+        f"time measured inside the child around `run_study`, in {st['figures']['kinsens_study']['n']} "
+        f"runs without the memory sampler (kinsens_study; one more run, sampled, gives the memory figures "
+        f"and kinsens_study_memory_sampled). Baseline: SALib `ProblemSpec` "
         f"(sample_sobol, per-sample pure-Python FK loop, analyze_sobol per output), {', '.join(se['models'])}, "
         f"sobol only, single process. **The baseline is extrapolated**: it ran on {se['baseline_poses']} of "
         f"{se['poses']} poses; its evaluate and analyse times are scaled linearly by "
