@@ -231,6 +231,27 @@ def test_balanced_chunks_multiple_of_workers():
     assert balanced_chunk_poses(105, 57760, 2) == 18  # the flagship: 6 chunks (18 x 5, 15), 3 per worker
 
 
+def test_the_poses_are_shared_out_in_exactly_the_balanced_number_of_chunks():
+    """Where chunks of the bound would be an odd count (105 poses, at most 4 per chunk: 27), the driver's plan has
+    a multiple of the workers (28 chunks of 3 or 4 poses), contiguous and covering every pose once."""
+    from kinsens.montecarlo.checkpoint import plan_chunks
+    from kinsens.montecarlo.driver import balanced_chunk_poses, balanced_chunks
+
+    for P, rows, W in [(105, 16384 * 14, 2), (105, 57760, 2), (1000, 2**16 * 14, 2), (105, 57760, 3), (3, 10, 2),
+                       (1, 10**9, 4), (64, 2**14, 8)]:
+        k, size = balanced_chunks(P, rows, W), balanced_chunk_poses(P, rows, W)
+        plan = plan_chunks(P, size, {}, k)
+        sizes = [c.stop - c.start for c, part in plan]
+        assert len(plan) == k and (k % W == 0 or k == P), (P, rows, W)
+        assert [c.start for c, _ in plan] == [0] + [c.stop for c, _ in plan[:-1]] and plan[-1][0].stop == P
+        assert max(sizes) - min(sizes) <= 1 and max(sizes) <= max(1, 2**20 // rows) and max(sizes) == size
+    assert balanced_chunks(105, 16384 * 14, 2) == 28
+    # resuming: the finished ranges are kept and the gaps filled with chunks of at most ``size``
+    plan = plan_chunks(10, 4, {(0, 3): {"x": 1}}, 4)
+    assert [(c.start, c.stop, part is not None) for c, part in plan] == [(0, 3, True), (3, 7, False),
+                                                                         (7, 10, False)]
+
+
 def test_warm_up_starts_the_workers_the_monte_carlo_then_uses(par2):
     """start_workers' tasks run in the reusable loky executor that the chunk tasks then reach (same pids)."""
     import os

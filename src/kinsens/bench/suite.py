@@ -1225,10 +1225,10 @@ def _case_scaling(s: BenchSettings, spec, ctx) -> dict:
 
     n_big = s.scaling_samples[-1]
     rows = n_big * (D + 2)
-    from kinsens.montecarlo.driver import balanced_chunk_poses
+    from kinsens.montecarlo.driver import balanced_chunk_poses, balanced_chunks
 
-    default_chunk = balanced_chunk_poses(P, rows, 2)  # the driver's default at n_jobs = 2
-    n_chunks = math.ceil(P / default_chunk)
+    default_chunk = balanced_chunk_poses(P, rows, 2)  # the driver's default at n_jobs = 2 (its largest chunk)
+    n_chunks = balanced_chunks(P, rows, 2)
     even_chunk = math.ceil(P / 8)
 
     run(s.scaling_samples[0], 2, even_chunk)()  # warm-up: start both loky workers, import everything
@@ -1781,7 +1781,7 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt):
         f"N × poses), {ss['repeats']} interleaved repeats per size. The slope target uses the n_jobs = 1 "
         f"medians (best of repeats: {_g(sc['values']['slope_best_of_repeats'])}; n_jobs = 2 with 8 chunks: "
         f"{_g(sc['values']['slope_n_jobs2_8chunks'])}). The speed-up is measured at N = {ss['speedup_N']}, "
-        f"where the default chunking gives {ss['default_chunks']} chunk(s) of {ss['default_chunk_poses']} "
+        f"where the default chunking gives {ss['default_chunks']} chunk(s) of at most {ss['default_chunk_poses']} "
         f"poses; with 8 chunks of {ss['even_chunk_poses']} poses it is {_g(sc['ratios']['speedup_8chunks'])}×, "
         f"best of repeats (default chunks) {_g(sc['ratios']['speedup_best_of_repeats'])}×.")
     sp = sc["ratios"]["speedup"]

@@ -74,8 +74,17 @@ class Checkpoint:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def plan_chunks(n: int, size: int, done: dict) -> list[tuple[slice, dict | None]]:
-    """Cover poses ``0..n`` by the finished ranges in ``done`` and new chunks of at most ``size`` between them."""
+def plan_chunks(n: int, size: int, done: dict, n_chunks: int | None = None) -> list[tuple[slice, dict | None]]:
+    """Cover poses ``0..n`` by the finished ranges in ``done`` and new chunks of at most ``size`` between them.
+
+    With nothing done and ``n_chunks`` given, the poses are shared out in exactly ``n_chunks`` contiguous
+    chunks whose sizes differ by at most one (each at most ``ceil(n / n_chunks)``), e.g. 105 poses in 28
+    chunks of 3 or 4 where chunks of 4 would give 27: a count that is a multiple of the workers.
+    """
+    if not done and n_chunks:
+        k = max(1, min(int(n_chunks), n))
+        cuts = [n * i // k for i in range(k + 1)]
+        return [(slice(a, b), None) for a, b in zip(cuts, cuts[1:])]
     starts = {a: (a, b) for a, b in done}
     plan, i = [], 0
     while i < n:

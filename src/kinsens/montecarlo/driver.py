@@ -48,7 +48,7 @@ from kinsens.montecarlo.result import (
 )
 from kinsens.seeds import spawn, study_seeds
 
-__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'run_monte_carlo', 'task_designs']
+__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'balanced_chunks', 'run_monte_carlo', 'task_designs']
 
 # --------------------------------------------------------------------------- #
 # driver
@@ -143,11 +143,18 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
     at the 2^20 bound has 6 chunks of at most 18 poses either way). Results do
     not depend on the chunking (bit-identical).
     """
+    return max(1, -(-n_poses // balanced_chunks(n_poses, rows, n_workers, max_floats)))
+
+
+def balanced_chunks(n_poses: int, rows: int, n_workers: int, max_floats: int = CHUNK_FLOATS) -> int:
+    """The number of chunks of :func:`balanced_chunk_poses`: the fewest that the memory bound allows, rounded up to
+    a multiple of ``n_workers`` (at most ``n_poses``). The driver shares the poses out in exactly that many
+    chunks (sizes differing by at most one, :func:`~kinsens.montecarlo.checkpoint.plan_chunks`)."""
     bound = max(1, int(max_floats // max(rows, 1)))
     n_chunks = -(-n_poses // bound)
     if n_workers > 1:
         n_chunks = -(-n_chunks // n_workers) * n_workers
-    return max(1, -(-n_poses // max(n_chunks, 1)))
+    return max(1, min(n_chunks, n_poses))
 
 
 def task_designs(methods, tolerances, config, seeds, samples=None):
@@ -217,14 +224,16 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     if config.convergence and "sobol" in X:
         conv_sizes = [config.samples // 2**k for k in (4, 3, 2, 1) if config.samples // 2**k >= 16]
     rows = sum(rows_of.values())
+    n_chunks = None
     if config.chunk_poses:
         size = config.chunk_poses
     else:
         with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
             n_workers = effective_n_jobs(config.n_jobs)
+        n_chunks = balanced_chunks(len(q), rows, n_workers)
         size = balanced_chunk_poses(len(q), rows, n_workers)
     job = job or f"{model}-{label}"
-    plan = plan_chunks(len(q), size, checkpoint.load(job) if checkpoint is not None else {})
+    plan = plan_chunks(len(q), size, checkpoint.load(job) if checkpoint is not None else {}, n_chunks)
     todo = [c for c, part in plan if part is None]
     progress = Progress(len(q), f"{label or model}", config.progress)
     progress.step(sum(c.stop - c.start for c, part in plan if part is not None))
