@@ -427,12 +427,12 @@ def test_chunk_tasks_keep_temporaries_for_reuse_and_give_them_back_where_asked(m
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
     with kernel.reused_temporaries():
         pass
-    assert lib.calls == [(-3, 32 * 2**20), (-1, 64 * 2**20)]  # glibc's own adapted values; nothing to give back
+    assert lib.calls == [(-3, 32 * 2**20), (-1, 256 * 2**20)]  # nothing to give back
     lib.calls.clear()
     monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
     with pytest.raises(RuntimeError), kernel.reused_temporaries():
         raise RuntimeError  # restored on errors too
-    assert lib.calls == [(-3, 32 * 2**20), (-1, 64 * 2**20), (-1, 65536), (-3, 128 * 1024), ("trim", 0)]
+    assert lib.calls == [(-3, 32 * 2**20), (-1, 256 * 2**20), (-1, 65536), (-3, 128 * 1024), ("trim", 0)]
     monkeypatch.setattr(kernel, "_LIBC", None)  # not glibc: nothing
     with kernel.reused_temporaries():
         pass
@@ -482,3 +482,27 @@ def test_workers_keep_no_memory_map_of_a_carried_design(par2):
         delayed(lambda d: design_sources(d.recipe)["sobol"].A.tobytes())(design.carrying_sources())
         for _ in range(2))
     assert all(b == parent.A.tobytes() for b in bits)
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="glibc's heap and getrusage faults")
+def test_a_second_run_reuses_the_heap_instead_of_faulting_it_in_again(par2):
+    """The flagship's chunk size (N = 4096, 18 poses per chunk: ~75 MB of temporaries) in this process, twice:
+    the second run finds its memory in glibc's heap (the 64 MiB trim threshold gave ~6,500 page faults here)."""
+    import resource
+
+    from kinsens.montecarlo import kernel
+
+    if kernel._LIBC is None:
+        pytest.skip("not glibc")
+    ws = rectangle(par2, REF_X, REF_Z, (6, 6))
+    tol = tolerance_set(par2.sources, linear=0.1, angular=0.1)
+    cfg = MCConfig(samples=4096, bootstrap=100, n_jobs=1, chunk_poses=18, convergence=False)
+
+    def run():
+        return run_monte_carlo(par2, "closed-loop", ws.q, tol, ["sobol"], cfg, 1, labels=ws.labels,
+                               points=ws.points)
+
+    run()
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    run()
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before < 1500

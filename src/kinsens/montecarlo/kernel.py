@@ -102,9 +102,13 @@ def error_outputs(e, rows):
 
 
 #: glibc's mallopt parameters, and the values a chunk task runs with: glibc's own largest dynamic mmap threshold
-#: on 64-bit (32 MiB) and the trim threshold it pairs with it (twice that)
+#: on 64-bit (32 MiB), and a trim threshold of 256 MiB: the memory a chunk frees stays in the heap for the next
+#: chunk's arrays (a chunk's peak does not grow: it reuses what the last one freed). glibc's pairing (twice the
+#: mmap threshold, 64 MiB) trimmed and re-faulted the heap top on every chunk once a chunk's temporaries passed
+#: it: at N = 16384, 105 poses, n_jobs = 1, ~170,000 page faults per run, 0.7 s of system time, and 7.0-7.4 s
+#: against 6.4 s (none at N <= 8192, so the time grew faster than N)
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-_CHUNK_MMAP_BYTES, _CHUNK_TRIM_BYTES = 32 * 2**20, 64 * 2**20
+_CHUNK_MMAP_BYTES, _CHUNK_TRIM_BYTES = 32 * 2**20, 256 * 2**20
 _GLIBC_MMAP_DEFAULT = 128 * 1024
 
 
@@ -133,7 +137,8 @@ def reused_temporaries():
     its workers) has a fixed 128 kB threshold, so every such array is a fresh
     ``mmap`` whose pages fault in again: measured +38 % CPU per chunk (N = 1024,
     53 poses: 0.40 s against 0.29 s; 15x the page faults). During the task the
-    thresholds are glibc's own adapted values; after it, in such a process, the
+    thresholds are glibc's largest adapted mmap threshold and a trim threshold
+    that keeps a chunk's freed temporaries for the next (:data:`_CHUNK_TRIM_BYTES`); after it, in such a process, the
     environment's thresholds come back and ``malloc_trim`` returns the freed
     memory to the system. The arithmetic does not change (bit-identical).
     """
