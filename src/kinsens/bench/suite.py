@@ -874,27 +874,41 @@ def _machine() -> dict:
             "blas": _blas_info(), "thread_env": env, "loadavg_start": _loadavg(all_three=True)}
 
 
-def _probe_parallel(seconds: float) -> dict:
-    """CPU-bound loop alone vs two copies at once: the ceiling of an n_jobs=2 speed-up."""
+#: seconds between launching the probe's processes and their common start: more than a child's start-up (its
+#: interpreter and kinsens' imports, ~0.5 s, longer for two at once), so that the two loops overlap from start to
+#: end (with 0.4 s one loop could start late and the capacity read 3.7x)
+_PROBE_START_S = 2.0
+
+
+def _probe_parallel(seconds: float, repeats: int = 3) -> dict:
+    """CPU-bound loop alone vs two copies at once, ``repeats`` times (median): the ceiling of an n_jobs=2
+    speed-up. The machine's capacity varies from minute to minute where the host shares its CPUs (single probes
+    of 1 s read 1.0x to 1.5x within a minute on this VM), hence the repeats; ``capacities`` keeps each."""
     t0 = time.perf_counter()
     s = 0
     for i in range(200_000):
         s += i
     per_it = (time.perf_counter() - t0) / 200_000
     iterations = max(100_000, int(seconds / per_it))
-    alone = _run_child("spin", {"start": time.time() + 0.2, "iterations": iterations},
-                       sample_memory=False)["wall_s"]
-    start = time.time() + 0.4
     code = "import sys; from kinsens.bench.suite import _child; _child(sys.argv[1:])"
-    procs = [subprocess.Popen([sys.executable, "-c", code, "spin", json.dumps({"start": start,
-                                                                               "iterations": iterations})],
-                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_child_env())
-             for _ in range(2)]
-    pair = []
-    for p in procs:
-        out, _ = p.communicate()
-        pair.append(json.loads([ln for ln in out.splitlines() if ln.startswith(_MARK)][-1][len(_MARK):])["wall_s"])
-    return {"alone_s": alone, "pair_s": pair, "capacity": 2.0 * alone / max(pair)}
+    alone_s, pairs, caps = [], [], []
+    for _ in range(repeats):
+        alone = _run_child("spin", {"start": time.time() + _PROBE_START_S / 2, "iterations": iterations},
+                           sample_memory=False)["wall_s"]
+        start = time.time() + _PROBE_START_S
+        procs = [subprocess.Popen([sys.executable, "-c", code, "spin",
+                                   json.dumps({"start": start, "iterations": iterations})],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_child_env())
+                 for _ in range(2)]
+        pair = []
+        for p in procs:
+            out, _ = p.communicate()
+            pair.append(json.loads([ln for ln in out.splitlines() if ln.startswith(_MARK)][-1][len(_MARK):])
+                        ["wall_s"])
+        alone_s.append(alone)
+        pairs.append(pair)
+        caps.append(2.0 * alone / max(pair))
+    return {"alone_s": alone_s, "pair_s": pairs, "capacities": caps, "capacity": float(np.median(caps))}
 
 
 def _gemm_times(budget_s: float) -> list[float]:
@@ -1649,7 +1663,7 @@ def _notes(report: dict) -> dict:
     if "study" in c:
         _notes_study(report, c, t, notes)
     if "scaling" in c:
-        _notes_scaling(c, t, notes, cap, stall, blas_txt)
+        _notes_scaling(c, t, notes, cap, stall, blas_txt, probes["parallel"].get("capacities", [cap]))
     if "memory" in c:
         _notes_memory(c, notes)
     _notes_new(report, c, t, notes)
@@ -1734,10 +1748,9 @@ def _notes_sobol(c, t, notes, stall, blas_txt):
             ("**Target missed** " + f"({_value_text(t['vs_salib@sobol'])}, target {_target_text(t['vs_salib@sobol'])}). " if not t["vs_salib@sobol"]["met"]
              else "") +
             f"kinsens' bootstrap is one BLAS gemm per output (inside `saltelli_indices`' own time in the profile), "
-            f"run here in the benchmark process with multi-threaded OpenBLAS, which waits for CPUs when other "
-            f"processes hold them ({blas_txt}; kinsens repeats {_g(k_tot['min'])} – {_g(k_tot['max'])} s). SALib's "
-            f"bootstrap uses no BLAS. The loky workers of a study run with one BLAS thread each and are not "
-            f"affected.")
+            f"run single-threaded as in the loky workers; its time follows what else holds the CPUs "
+            f"({blas_txt}; kinsens repeats {_g(k_tot['min'])} – {_g(k_tot['max'])} s). SALib's bootstrap uses no "
+            f"BLAS.")
 
 
 def _notes_study(report, c, t, notes):
@@ -1772,7 +1785,7 @@ def _notes_study(report, c, t, notes):
                if "profile" in st else ""))
 
 
-def _notes_scaling(c, t, notes, cap, stall, blas_txt):
+def _notes_scaling(c, t, notes, cap, stall, blas_txt, caps=()):
     sc = c["scaling"]
     ss = sc["setup"]
     notes["scaling"].append(
@@ -1788,9 +1801,9 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt):
     if sp > max(2.0, 1.1 * cap):
         notes["scaling"].append(
             f"**Read the speed-up with care**: {_g(sp)}× is more than two workers can deliver (2× ideal; the "
-            f"parallel-capacity probe measured {cap:.2f}× in this run). The n_jobs = 1 time is inflated: it runs "
-            f"in this process, whose multi-threaded OpenBLAS gemm stalls under load (see the n_jobs = 1 spread), "
-            f"while loky workers use one BLAS thread each. This ratio does not show parallel efficiency.")
+            f"parallel-capacity probe measured {cap:.2f}× in this run). The n_jobs = 1 time is inflated (see the "
+            f"n_jobs = 1 spread): the machine ran slower during it. This ratio does not show parallel "
+            f"efficiency.")
     if not t["speedup@scaling"]["met"]:
         why = [f"**Speed-up target missed** ({_value_text(t['speedup@scaling'])} < 1.8×)."]
         v = sc["values"]
@@ -1798,13 +1811,11 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt):
             why.append(f"Profile of the n_jobs = 1 run (below): {100 * v['serial_fraction']:.0f} % of its time is "
                        f"outside the per-chunk tasks and stays serial in the parent with any n_jobs, which "
                        f"caps two workers at {v['amdahl_bound_2_workers']:.2f}× (Amdahl); the design's draw, which "
-                       f"every worker repeats in its first chunk task, is {100 * v['sampling_fraction']:.0f} %. "
-                       f"Besides, the n_jobs = 1 "
-                       f"reference runs its bootstrap gemm with multi-threaded BLAS on both CPUs (stall ratio "
-                       f"{stall:.1f}×: below 1 means the in-process gemm was faster than one thread).")
+                       f"every worker repeats in its first chunk task, is {100 * v['sampling_fraction']:.0f} %.")
         if cap < 1.8:
-            why.append(f"The machine caps it: a CPU-bound loop run as two processes at once gets {cap:.2f}× "
-                       f"the throughput of one (probe), so no n_jobs = 2 run can reach 1.8× here.")
+            each = ", ".join(f"{x:.2f}×" for x in caps)
+            why.append(f"The machine's capacity was short of it: a CPU-bound loop run as two processes at once "
+                       f"got {cap:.2f}× the throughput of one (median of the probes: {each}).")
         if ss["default_chunks"] % 2:
             why.append(f"The default chunking gives {ss['default_chunks']} chunk(s) for 2 workers, so one "
                        f"worker idles for part of the run.")
@@ -1814,15 +1825,18 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt):
         spread = max(f[f"n_jobs1_N{n}"]["max"] / f[f"n_jobs1_N{n}"]["min"] for n in ss["samples"])
         best = sc["values"]["slope_best_of_repeats"]
         msg = [f"**Slope target missed** ({_g(sc['values']['slope'])})."]
-        if 0.9 <= best <= 1.1:
+        lo, hi = t["slope@scaling"]["threshold"]
+        two = sc["values"]["slope_n_jobs2_8chunks"]
+        if lo <= best <= hi:
             msg.append(f"The best-of-repeats slope ({_g(best)}) is within the target: the miss is timing noise, "
                        f"not the algorithm (n_jobs = 1 repeats differ by up to {spread:.1f}× at one size).")
         else:
-            msg.append(f"n_jobs = 1 repeats differ by up to {spread:.1f}× at one size.")
-        msg.append(f"With n_jobs = 1 the whole analysis runs in this process, where the bootstrap gemm of "
-                   f"`saltelli_indices` (inside its own time in the profiles below) uses multi-threaded "
-                   f"OpenBLAS, which stalls when other processes hold the CPUs ({blas_txt}); at small N the "
-                   f"fixed costs (sampling, Jacobian, aggregation) weigh more and flatten the curve.")
+            msg.append(f"The best-of-repeats slope ({_g(best)}) misses it too; n_jobs = 1 repeats differ by up "
+                       f"to {spread:.1f}× at one size.")
+        msg.append(f"The same runs with n_jobs = 2 (8 chunks, in the workers) have a slope of {_g(two)}. With "
+                   f"n_jobs = 1 the whole analysis runs in this process (its bootstrap gemm single-threaded, as "
+                   f"in the workers); the profiles below show where the time goes at the smallest and the "
+                   f"largest N.")
         notes["scaling"].append(" ".join(msg))
 
 
@@ -1952,7 +1966,9 @@ def _markdown(report: dict) -> str:
          f"* BLAS: {blas.get('name')} {blas.get('version', '')}".rstrip(),
          f"* thread environment (recorded, not changed): {env}",
          f"* probes: parallel capacity {report['probes']['parallel']['capacity']:.2f}× for 2 processes (a "
-         f"CPU-bound loop alone vs two copies at once); bootstrap gemm per call median "
+         f"CPU-bound loop alone vs two copies at once"
+         f"{'; median of ' + ', '.join(f'{x:.2f}×' for x in caps) if (caps := report['probes']['parallel'].get('capacities')) else ''}"
+         f"); bootstrap gemm per call median "
          f"{_g(report['probes']['blas']['in_process']['median'])} ms in this process (max "
          f"{_g(report['probes']['blas']['in_process']['max'])} ms) vs "
          f"{_g(report['probes']['blas']['one_thread_child']['median'])} ms in a one-BLAS-thread child "
