@@ -485,15 +485,19 @@ def test_workers_keep_no_memory_map_of_a_carried_design(par2):
 
 
 @pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="glibc's heap and getrusage faults")
-def test_a_second_run_reuses_the_heap_instead_of_faulting_it_in_again(par2):
+def test_a_second_run_reuses_the_heap_instead_of_faulting_it_in_again(par2, monkeypatch):
     """The flagship's chunk size (N = 4096, 18 poses per chunk: ~75 MB of temporaries) in this process, twice:
-    the second run finds its memory in glibc's heap (the 64 MiB trim threshold gave ~6,500 page faults here)."""
+    the second run finds its memory in glibc's heap (the 64 MiB trim threshold gave ~6,500 page faults here).
+
+    Without ``MALLOC_TRIM_THRESHOLD_``, which asks for the memory back after every chunk (and which a dask
+    ``LocalCluster`` started earlier in this process leaves in ``os.environ``)."""
     import resource
 
     from kinsens.montecarlo import kernel
 
     if kernel._LIBC is None:
         pytest.skip("not glibc")
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
     ws = rectangle(par2, REF_X, REF_Z, (6, 6))
     tol = tolerance_set(par2.sources, linear=0.1, angular=0.1)
     cfg = MCConfig(samples=4096, bootstrap=100, n_jobs=1, chunk_poses=18, convergence=False)
