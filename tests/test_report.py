@@ -770,3 +770,26 @@ def test_figures_are_2x_palette_pngs_shown_at_their_size(mc):
             w, h = im.size
         tag = next(t for t in IMG.findall(page) if f'alt="{name[:-4]}"' in t)
         assert f'width="{round(w / 2)}" height="{round(h / 2)}"' in tag, (name, tag[:120])
+
+
+def _indices_frame(n_src: int, dirs) -> pd.DataFrame:
+    rows = [("closed-loop", f"s{j}", "linear", d, 0.1 * (j + 1), 0.01) for d in dirs for j in range(n_src)]
+    return pd.DataFrame(rows, columns=["model", "source", "group", "direction", "G", "VG"])
+
+
+@pytest.mark.parametrize("n_src, dirs, grid", [
+    (42, ["x", "y", "z", "rx", "ry", "rz"], (6, 1)),  # a hexapod: one direction per row, every label readable
+    (8, ["x", "z"], (1, 2)),  # PAR2's linear sources: the directions side by side
+    (12, ["x", "y", "z"], (1, 3)),  # a 6R arm's
+])
+def test_index_bars_give_every_source_label_its_room(n_src, dirs, grid):
+    with plotting.style():
+        fig = plotting.index_bars(_indices_frame(n_src, dirs), "G")
+    shown = [ax for ax in fig.axes if ax.axison]
+    assert len(shown) == len(dirs)
+    rows = {round(ax.get_position().y0, 3) for ax in shown}
+    cols = {round(ax.get_position().x0, 3) for ax in shown}
+    assert (len(rows), len(cols)) == grid
+    w_in = fig.get_figwidth() * shown[0].get_position().width
+    assert w_in / n_src >= 0.14  # inches of axis per source label (9 pt text is ~0.13 in tall)
+    assert [t.get_text() for t in shown[0].get_xticklabels()] == [f"s{j}" for j in range(n_src)]

@@ -397,12 +397,18 @@ def index_bars(indices, which: str = "G"):
     groups = list(dict.fromkeys(df["group"]))
     dirs = list(dict.fromkeys(df["direction"]))
     models = list(dict.fromkeys(df["model"]))
-    fig, axes = _subplots(len(groups), len(dirs), figsize=(min(5.2 * len(dirs), MAX_WIDTH_IN), 3.4 * len(groups)),
-                             squeeze=False)
+    # panels per row: as many directions as leave each source label ~0.17 in (a hexapod's 42 sources take a
+    # whole row per direction; PAR2's and a 6R arm's every direction side by side)
+    most = max((df.loc[df["group"] == g, "source"].nunique() for g in groups), default=1)
+    ncol = max(1, min(len(dirs), int(MAX_WIDTH_IN // max(2.4, 0.17 * most + 0.9))))
+    per_group = -(-len(dirs) // ncol)
+    figsize = ((min(5.2 * len(dirs), MAX_WIDTH_IN), 3.4 * len(groups)) if ncol == len(dirs)
+               else (MAX_WIDTH_IN, 3.4 * len(groups) * per_group))
+    fig, axes = _subplots(len(groups) * per_group, ncol, figsize=figsize, squeeze=False)
     width = 0.8 / len(models)
     for r, g in enumerate(groups):
         for c, d in enumerate(dirs):
-            ax = axes[r, c]
+            ax = axes[r * per_group + c // ncol, c % ncol]
             sub = df[(df["group"] == g) & (df["direction"] == d)]
             srcs = list(dict.fromkeys(sub["source"]))
             xpos = np.arange(len(srcs))
@@ -410,12 +416,14 @@ def index_bars(indices, which: str = "G"):
                 vals = sub[sub["model"] == m].set_index("source").loc[srcs, which].to_numpy()
                 _bars(ax, xpos + (m_i - (len(models) - 1) / 2) * width, vals, width, label=m,
                       facecolor=MODEL_COLORS.get(m, "#555555"))
-            ax.set_xticks(xpos, srcs, rotation=45)
+            ax.set_xticks(xpos, srcs, rotation=45 if len(srcs) <= 20 else 90)
             ax.axhline(0, color="k", lw=0.6)
             unit = unit_of(d, g) if which == "G" else f"({unit_of(d, g)})²"
             ax.set_title(f"{which}_{d}, {g} sources")
             ax.set_ylabel(f"{which} [{unit}]")
             ax.grid(axis="y", alpha=0.3)
+        for c in range(len(dirs), per_group * ncol):  # the empty places of the group's last row
+            axes[r * per_group + c // ncol, c % ncol].axis("off")
     axes[0, -1].legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bars
     st = fig.suptitle(f"{'Workspace mean' if which == 'G' else 'Workspace variance'} of SI "
                       f"(eq. {23 if which == 'G' else 24})")
