@@ -752,6 +752,12 @@ class _TreeSampler(threading.Thread):
         self.join()
 
 
+def _child_result(stdout: str) -> dict:
+    """The JSON result a child printed (its last line marked :data:`_MARK`)."""
+    line = [ln for ln in stdout.splitlines() if ln.startswith(_MARK)][-1]
+    return json.loads(line[len(_MARK):])
+
+
 def _run_child(case: str, args: dict, *, sample_memory: bool = True, env_extra: dict | None = None) -> dict:
     """Run a child case in a fresh interpreter; its result plus time and memory.
 
@@ -784,8 +790,7 @@ def _run_child(case: str, args: dict, *, sample_memory: bool = True, env_extra: 
     if proc.returncode != 0:
         raise RuntimeError(f"benchmark child {case!r} failed with exit status {proc.returncode}:\n"
                            + "\n".join(stderr.splitlines()[-25:]))
-    line = [ln for ln in stdout.splitlines() if ln.startswith(_MARK)][-1]
-    res = json.loads(line[len(_MARK):])
+    res = _child_result(stdout)
     res["process_wall_s"] = wall
     res["wait4_maxrss_kb"] = int(ru.ru_maxrss)  # on Linux includes the spawning parent's RSS: not used
     if sampler is not None and sampler.available and sampler.samples:
@@ -903,8 +908,7 @@ def _probe_parallel(seconds: float, repeats: int = 3) -> dict:
         pair = []
         for p in procs:
             out, _ = p.communicate()
-            pair.append(json.loads([ln for ln in out.splitlines() if ln.startswith(_MARK)][-1][len(_MARK):])
-                        ["wall_s"])
+            pair.append(_child_result(out)["wall_s"])
         alone_s.append(alone)
         pairs.append(pair)
         caps.append(2.0 * alone / max(pair))
@@ -1952,6 +1956,8 @@ def _markdown(report: dict) -> str:
     notes = _notes(report)
     env = ", ".join(f"{k}={'unset' if val is None else val}" for k, val in m["thread_env"].items())
     blas = m["blas"]
+    caps = report["probes"]["parallel"].get("capacities")  # absent from runs before the probe was repeated
+    caps_txt = f"; median of {', '.join(f'{x:.2f}×' for x in caps)}" if caps else ""
     L = [f"# kinsens benchmark ({'quick' if report['settings']['quick'] else 'full'})", "",
          f"Run {report['started']}, total wall time {report['wall_time_s']:.0f} s. Every target is a ratio "
          f"against a baseline measured in the same run; figures are median / min / max over repeats.", "",
@@ -1966,9 +1972,7 @@ def _markdown(report: dict) -> str:
          f"* BLAS: {blas.get('name')} {blas.get('version', '')}".rstrip(),
          f"* thread environment (recorded, not changed): {env}",
          f"* probes: parallel capacity {report['probes']['parallel']['capacity']:.2f}× for 2 processes (a "
-         f"CPU-bound loop alone vs two copies at once"
-         f"{'; median of ' + ', '.join(f'{x:.2f}×' for x in caps) if (caps := report['probes']['parallel'].get('capacities')) else ''}"
-         f"); bootstrap gemm per call median "
+         f"CPU-bound loop alone vs two copies at once{caps_txt}); bootstrap gemm per call median "
          f"{_g(report['probes']['blas']['in_process']['median'])} ms in this process (max "
          f"{_g(report['probes']['blas']['in_process']['max'])} ms) vs "
          f"{_g(report['probes']['blas']['one_thread_child']['median'])} ms in a one-BLAS-thread child "

@@ -231,7 +231,7 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
         with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
             n_workers = effective_n_jobs(config.n_jobs)
         n_chunks = balanced_chunks(len(q), rows, n_workers)
-        size = balanced_chunk_poses(len(q), rows, n_workers)
+        size = -(-len(q) // n_chunks)  # balanced_chunk_poses: the largest of those chunks
     job = job or f"{model}-{label}"
     plan = plan_chunks(len(q), size, checkpoint.load(job) if checkpoint is not None else {}, n_chunks)
     todo = [c for c, part in plan if part is None]
