@@ -115,12 +115,14 @@ def test_import_is_light_and_leaves_the_backend_alone():
 
 
 def test_a_monte_carlo_worker_loads_no_heavy_module(tmp_path):
-    """A worker unpickles and runs the kernel's chunk task: numpy and scipy.special only (no scipy.stats,
-    pandas, SALib or matplotlib, ~1.5 s of imports in every worker otherwise)."""
+    """A worker unpickles and runs the kernel's chunk task: numpy only (no scipy.stats, pandas, SALib or
+    matplotlib, ~1.5 s of imports in every worker otherwise; not scipy.special either, ~0.3 s: the task carries
+    the parent's normal quantile)."""
     import pickle
 
     import numpy as np
 
+    from kinsens._validation import z_quantiles
     from kinsens.montecarlo.designs import MCConfig
     from kinsens.montecarlo.kernel import pose_chunk_task
     from kinsens.seeds import spawn
@@ -138,9 +140,10 @@ def test_a_monte_carlo_worker_loads_no_heavy_module(tmp_path):
     # what a local loky task carries: the drawn design (no sampler needed in the worker), the bootstrap recipe
     X = task_designs(["sobol", "morris"], tol, cfg, seeds, sample_methods(["sobol", "morris"], tol, cfg, seeds))[0]
     args = (mech, "closed-loop", (q, mech.jacobian("closed-loop", q), spawn(np.random.SeedSequence(3), len(q))),
-            tol.active, X.carrying_sources(), ResampleRecipe.of(N, 10, seeds["bootstrap"]), cfg, [])
+            tol.active, X.carrying_sources(), ResampleRecipe.of(N, 10, seeds["bootstrap"]), cfg, [],
+            z_quantiles(cfg.conf_level))
     (tmp_path / "task.pkl").write_bytes(pickle.dumps((pose_chunk_task, args)))
-    heavy = ("SALib", "scipy.stats", "pandas", "matplotlib", "dask")
+    heavy = ("SALib", "scipy.stats", "scipy.special", "pandas", "matplotlib", "dask")
     code = (f"import pickle, sys; f, a = pickle.load(open({str(tmp_path / 'task.pkl')!r}, 'rb')); r = f(*a); "
             f"assert 'sobol_ST' in r and 'morris_mu_star' in r; print([m for m in {heavy!r} if m in sys.modules])")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -167,6 +170,22 @@ def test_z_quantile_is_scipy_norm_ppf():
 
     for c in (0.5, 0.8, 0.9, 0.95, 0.99, 0.999):
         assert z_quantile(c) == pytest.approx(float(norm.ppf(0.5 + c / 2)), rel=1e-15, abs=0)
+
+
+def test_a_worker_uses_the_quantiles_its_parent_sent_and_no_scipy_special(tmp_path):
+    """remember_z_quantiles: a fresh process given the parent's value returns exactly it, without scipy.special;
+    a level it was not given is still computed (and then imports scipy.special)."""
+    from kinsens._validation import z_quantiles
+
+    sent = z_quantiles(0.9)
+    code = ("import sys; from kinsens._validation import remember_z_quantiles, z_quantile; "
+            f"remember_z_quantiles({sent!r}); a = z_quantile(0.9); s = 'scipy.special' in sys.modules; "
+            "b = z_quantile(0.95); print(repr(a), s, 'scipy.special' in sys.modules, repr(b))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    a, before, after, b = r.stdout.split()
+    assert float(a) == sent[0.9] and (before, after) == ("False", "True")
+    assert float(b) == z_quantiles(0.95)[0.95]
 
 
 def test_example_script_runs(tmp_path):

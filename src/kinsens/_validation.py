@@ -24,6 +24,8 @@ __all__ = [
     "check_conf_level",
     "where",
     "z_quantile",
+    "z_quantiles",
+    "remember_z_quantiles",
 ]
 
 
@@ -130,13 +132,34 @@ def check_conf_level(conf_level, owner: str) -> float:
     return c
 
 
+#: the two-sided normal quantiles this process has computed or been given, by confidence level
+_Z_QUANTILES: dict[float, float] = {}
+
+
 def z_quantile(conf_level: float) -> float:
     """Two-sided normal quantile, as SALib: ``norm.ppf(0.5 + conf_level / 2)``.
 
     Computed by ``scipy.special.ndtri``, the function ``norm.ppf`` evaluates
     (equal to it, tested), without importing scipy.stats (~1 s in every
-    Monte-Carlo worker).
+    Monte-Carlo worker); a value given by :func:`remember_z_quantiles` is used
+    as it is, so that a worker need not import scipy.special either (~0.3 s).
     """
-    from scipy.special import ndtri
+    c = float(conf_level)
+    z = _Z_QUANTILES.get(c)
+    if z is None:
+        from scipy.special import ndtri
 
-    return float(ndtri(0.5 + conf_level / 2))
+        z = _Z_QUANTILES[c] = float(ndtri(0.5 + c / 2))
+    return z
+
+
+def z_quantiles(*conf_levels: float) -> dict:
+    """``{conf_level: z_quantile(conf_level)}``: what a parent sends its worker processes."""
+    return {float(c): z_quantile(c) for c in conf_levels}
+
+
+def remember_z_quantiles(values) -> None:
+    """Use the quantiles ``values`` (from :func:`z_quantiles` in the parent process) in this process: a worker
+    then computes the same bits without importing scipy.special."""
+    if values:
+        _Z_QUANTILES.update({float(c): float(z) for c, z in values.items()})

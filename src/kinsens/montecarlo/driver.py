@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from kinsens._validation import check_choice
+from kinsens._validation import check_choice, z_quantiles
 from kinsens.montecarlo.checkpoint import Checkpoint, plan_chunks
 from kinsens.montecarlo.designs import (
     POINT_METHODS,
@@ -242,7 +242,9 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
         checkpoint.reused += len(plan) - len(todo)
     # the chunk's own poses, Jacobians and seeds travel together in one tuple: joblib's dask backend scatters
     # every weakref-able argument over 1 kB (a round trip through the scheduler each) but sends a tuple inline
-    tasks = (delayed(pose_chunk_task)(mech, model, (q[c], J[c], pose_seeds[c]), active, X, r_index, config, conv_sizes)
+    zq = z_quantiles(config.conf_level)  # the workers' quantiles: computed once, here
+    tasks = (delayed(pose_chunk_task)(mech, model, (q[c], J[c], pose_seeds[c]), active, X, r_index, config, conv_sizes,
+                                      zq)
              for c in todo)
     merged = ChunkMerger(len(q))
     for c, part in plan:

@@ -10,6 +10,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from kinsens._validation import remember_z_quantiles
 from kinsens.gsa.morris import morris_indices
 from kinsens.gsa.sobol import (
     saltelli_indices,
@@ -161,10 +162,12 @@ def reused_temporaries():
             lib.malloc_trim(0)
 
 
-def pose_chunk_task(mech, model, poses, active, methods_X, r_index, cfg, conv_sizes):
+def pose_chunk_task(mech, model, poses, active, methods_X, r_index, cfg, conv_sizes, z_quantiles=None):
     """:func:`chunk_task` of ``poses = (q, J, pose_seeds)``, the chunk's own arguments in one tuple (what the
     driver sends: joblib's dask backend sends a tuple inline, where it would scatter each array). Defined here,
-    so that a worker unpickling the task imports this module only, not the driver (and pandas)."""
+    so that a worker unpickling the task imports this module only, not the driver (and pandas).
+    ``z_quantiles``: the parent's :func:`~kinsens._validation.z_quantiles` (no scipy.special import here)."""
+    remember_z_quantiles(z_quantiles)
     q, J, pose_seeds = poses
     return chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes)
 

@@ -1,8 +1,9 @@
 """Worker start-up overlapped with the parent's first stages.
 
 A loky worker pays once per run for its imports (the kernel and its
-estimators, ~0.4 s) and for loading numba's cached machine code (~0.3 s import
-and ~0.5 s first call per kernel). :func:`start_workers` sends one small task
+estimators, ~0.4 s; not scipy.special: the parent sends its normal quantiles)
+and for loading numba's cached machine code (~0.3 s import and ~0.5 s first
+call per kernel). :func:`start_workers` sends one small task
 per worker as soon as a run starts, so that those costs overlap the parent's
 preparation, deterministic indices and precision design instead of delaying
 the Monte-Carlo stage; :meth:`Warmup.wait` collects them before it. The
@@ -20,11 +21,12 @@ __all__ = ["Warmup", "start_workers", "warm_worker"]
 HOLD_S = 0.2
 
 
-def warm_worker(mech, models, q, design=None, resamples=None) -> int:
+def warm_worker(mech, models, q, design=None, resamples=None, z_quantiles=None) -> int:
     """Import what a chunk task imports, run each model's kernel once at the pose ``q`` (1, n_joints), and
     draw the study's ``design`` (a :class:`~kinsens.montecarlo.designs.Design`) and bootstrap ``resamples``
     (a :class:`~kinsens.montecarlo.designs.ResampleRecipe`) into this process' cache, as the first chunk
-    would.
+    would. ``z_quantiles`` (``{conf_level: z}``, the parent's :func:`~kinsens._validation.z_quantiles`) are
+    remembered, as a chunk task remembers them: scipy.special is not imported.
 
     Lasts at least :data:`HOLD_S` (an already warm worker waits), so that no
     worker takes two warm-up tasks while another takes none.
@@ -33,17 +35,17 @@ def warm_worker(mech, models, q, design=None, resamples=None) -> int:
     import time
 
     t0 = time.perf_counter()
-    from kinsens._validation import z_quantile
+    from kinsens._validation import remember_z_quantiles
     from kinsens.montecarlo import kernel  # noqa: F401 - the import is the point
 
     from kinsens.gsa.morris import morris_indices
     from kinsens.montecarlo.designs import resample_index
 
-    z_quantile(0.95)  # scipy.special
+    remember_z_quantiles(z_quantiles)
     # Morris' compiled bootstrap (its first call loads the kernel and checks it once per process): two
-    # one-source trajectories
+    # one-source trajectories, at a confidence level whose quantile is known here if the parent sent one
     morris_indices(np.array([[0.0], [0.5], [0.5], [0.0]]), np.array([[0.0, 1.0, 2.0, 1.0]]), num_resamples=2,
-                   seed=np.array([1]))
+                   conf_level=next(iter(z_quantiles or {}), 0.95), seed=np.array([1]))
     if design is not None:
         design.sources()
     if resamples is not None:
@@ -81,6 +83,8 @@ def start_workers(mech, models, q, config, design=None, resamples=None) -> Warmu
     """
     from joblib import Parallel, delayed, effective_n_jobs, parallel_config
 
+    from kinsens._validation import z_quantiles
+
     if config.backend != "loky" or config.n_jobs == 1 or len(q) == 0:
         return Warmup()
     with parallel_config(backend="loky", n_jobs=config.n_jobs):
@@ -88,5 +92,6 @@ def start_workers(mech, models, q, config, design=None, resamples=None) -> Warmu
         if n <= 1:
             return Warmup()
         gen = Parallel(return_as="generator_unordered")(
-            delayed(warm_worker)(mech, tuple(models), np.asarray(q[:1]), design, resamples) for _ in range(n))
+            delayed(warm_worker)(mech, tuple(models), np.asarray(q[:1]), design, resamples,
+                                 z_quantiles(config.conf_level)) for _ in range(n))
     return Warmup(gen)
