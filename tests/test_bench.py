@@ -77,6 +77,10 @@ def test_quick_bench_runs_every_case(tmp_path):
     assert cal["values"]["position_rms_after_mm"] < cal["values"]["position_rms_before_mm"]
     assert c["morris"]["values"]["max_rel_diff"] <= 1e-12 and c["morris"]["ratios"]["vs_salib"] > 0
     assert c["startup"]["values"]["help_s"] > 0
+    st = c["study"]  # the figures-and-report target: the two stages of the same timed runs
+    fr = st["figures"]["kinsens_figures_and_report"]
+    assert st["setup"]["kinsens_figures"] >= 10 and "Figures and report" in md
+    assert fr["median"] == st["values"]["figures_report_s"] >= st["figures"]["kinsens_stage_figures"]["min"]
     if c["dask"].get("ratios"):  # distributed installed
         assert c["dask"]["values"]["bit_identical"] == 1.0
     for cores in ("100", "1000"):

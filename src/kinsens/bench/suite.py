@@ -119,6 +119,7 @@ TARGETS = (
     ("sobol", "vs_salib", "SALib time per output / kinsens time per output", ">=", 20.0, "x"),
     ("study", "vs_salib", "SALib pipeline time / flagship study time", ">=", 40.0, "x"),
     ("study", "flagship_s", "flagship study wall time", "<", 6.0, "s"),
+    ("study", "figures_report_s", "flagship figures and report (figures + report stages)", "<", 1.5, "s"),
     ("scaling", "slope", "log-log slope of MC time vs N x poses", "in", (0.95, 1.05), ""),
     ("scaling", "speedup", "MC stage speed-up n_jobs=2 / n_jobs=1", ">=", 1.8, "x"),
     ("memory", "peak_pss_gb", "peak PSS, N = 2^16 x 1000 poses (process tree)", "<", 1.0, "GB"),
@@ -602,7 +603,8 @@ def _child(argv) -> None:
                                         quick=args["quick"])
             if pr is not None:
                 pr.disable()
-            res = {"wall_s": time.perf_counter() - t0, "stages_s": dict(result.timings)}  # the pipeline's own
+            res = {"wall_s": time.perf_counter() - t0, "stages_s": dict(result.timings),  # the pipeline's own
+                   "n_figures": len(result.figure_files)}
         if pr is not None:
             res["profile"] = _profile_rows(pr, 8)
             res["profile_kinsens"] = _profile_rows(pr, 10, by="cumtime_s", only=f"kinsens{os.sep}")
@@ -1197,6 +1199,10 @@ def _case_study(s: BenchSettings, spec, study_path: Path) -> dict:
     for stage in runs[0].get("stages_s", {}):
         fig[f"kinsens_stage{stage if stage.startswith('_') else '_' + stage}"] = stats(
             [r["stages_s"][stage] for r in runs], "s")
+    # the figures stage writes the CSVs and renders the report while the figure workers draw; the report stage
+    # then fills in the figures
+    fig["kinsens_figures_and_report"] = stats([r["stages_s"].get("figures", 0.0) + r["stages_s"].get("report", 0.0)
+                                               for r in runs], "s")
     for m in models:
         for part in ("sample_s", "evaluate_s", "analyse_s"):
             v = base[m][part] * (scale if part != "sample_s" else 1.0)
@@ -1205,12 +1211,14 @@ def _case_study(s: BenchSettings, spec, study_path: Path) -> dict:
         "setup": {"study": str(study_path), "samples": cfg.samples, "bootstrap": cfg.bootstrap,
                   "quick": s.study_quick, "models": models, "poses": P_all, "baseline_poses": len(poses),
                   "baseline_pose_index": poses, "baseline_rows": base.get("n_rows"),
-                  "kinsens_n_jobs": cfg.n_jobs, "kinsens_methods": list(spec.methods)},
+                  "kinsens_n_jobs": cfg.n_jobs, "kinsens_methods": list(spec.methods),
+                  "kinsens_figures": runs[0].get("n_figures")},
         "figures": fig,
         "ratios": {"vs_salib": extrap / fig["kinsens_study"]["median"],
                    "memory_salib_subset_over_kinsens": fig["salib_peak_rss_subset"]["median"]
                    / fig["kinsens_peak_rss"]["median"]},
-        "values": {"flagship_s": fig["kinsens_study"]["median"]},
+        "values": {"flagship_s": fig["kinsens_study"]["median"],
+                   "figures_report_s": fig["kinsens_figures_and_report"]["median"]},
     }
     if res["ratios"]["vs_salib"] < 40.0 and not s.quick:
         pr = _run_child("study", {"study": str(study_path), "samples": s.study_samples, "quick": s.study_quick,
@@ -1776,6 +1784,18 @@ def _notes_study(report, c, t, notes):
         f"50 ms) and the largest single-process peak (`VmHWM`).")
     stages = {k[len("kinsens_stage_"):]: f["median"] for k, f in st["figures"].items()
               if k.startswith("kinsens_stage_")}
+    fr = t.get("figures_report_s@study")
+    if fr is not None:
+        n_fig = se.get("kinsens_figures")
+        notes["study"].append(
+            f"Figures and report (kinsens_figures_and_report): the figures stage, in which "
+            f"{f'{n_fig} figures are' if n_fig else 'the figures are'} drawn by this process and forked copies of "
+            f"it (one per core) while this process also writes the CSVs and renders the report, plus the report "
+            f"stage that fills the figures in: {_value_text(fr)}"
+            + ("." if fr["met"] else f", {_g(fr['value'] / fr['threshold'])}× the target of "
+               f"{_target_text(fr)} (**missed**). Every figure is drawn once, at its saved resolution, laid out "
+               "from measured text sizes without a draw pass; the time is matplotlib creating and drawing its "
+               "artists (axes, ticks, texts) and Pillow quantising and encoding the PNGs."))
     if not t["vs_salib@study"]["met"]:
         split = ", ".join(f"{k.strip('_')} {_g(v)} s" for k, v in stages.items())
         notes["study"].append(
