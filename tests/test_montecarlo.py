@@ -407,7 +407,11 @@ def test_merger_folds_packed_spec_flags_exactly():
 
 def test_chunk_tasks_keep_temporaries_for_reuse_and_give_them_back_where_asked(monkeypatch):
     """glibc's thresholds during a chunk task; a process started with MALLOC_TRIM_THRESHOLD_ (dask's workers)
-    gets its own back, and the freed memory trimmed, after each task."""
+    gets its own back, and the freed memory trimmed, once no chunk task has run for IDLE_GIVE_BACK_S: not
+    between back-to-back tasks, not while another thread's task runs."""
+    import threading
+    import time
+
     from kinsens.montecarlo import kernel
 
     class Lib:
@@ -422,17 +426,59 @@ def test_chunk_tasks_keep_temporaries_for_reuse_and_give_them_back_where_asked(m
             self.calls.append(("trim", pad))
             return 1
 
+    during = [(-3, 32 * 2**20), (-1, 256 * 2**20)]
+    back = [(-1, 65536), (-3, 128 * 1024), ("trim", 0)]
+
+    def settle():
+        t = kernel._HEAP.timer
+        if t is not None:
+            t.join(5)
+
     lib = Lib()
     monkeypatch.setattr(kernel, "_LIBC", lib)
+    monkeypatch.setattr(kernel, "IDLE_GIVE_BACK_S", 0.05)
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
     with kernel.reused_temporaries():
         pass
-    assert lib.calls == [(-3, 32 * 2**20), (-1, 256 * 2**20)]  # nothing to give back
+    settle()
+    assert lib.calls == during and kernel._HEAP.timer is None  # nothing to give back
     lib.calls.clear()
     monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
     with pytest.raises(RuntimeError), kernel.reused_temporaries():
-        raise RuntimeError  # restored on errors too
-    assert lib.calls == [(-3, 32 * 2**20), (-1, 256 * 2**20), (-1, 65536), (-3, 128 * 1024), ("trim", 0)]
+        raise RuntimeError  # given back after errors too
+    settle()
+    assert lib.calls == during + back
+    lib.calls.clear()
+    monkeypatch.setattr(kernel, "IDLE_GIVE_BACK_S", 30.0)  # back-to-back tasks: the pending give-back cancelled
+    with kernel.reused_temporaries():
+        pass
+    first = kernel._HEAP.timer
+    with kernel.reused_temporaries():
+        assert not first.is_alive() or first.finished.is_set()
+        assert kernel._HEAP.active == 1 and kernel._HEAP.timer is None
+    assert lib.calls == during + during and kernel._HEAP.timer is not None
+    kernel._HEAP.timer.cancel()
+    kernel._HEAP.timer = None
+    lib.calls.clear()
+    monkeypatch.setattr(kernel, "IDLE_GIVE_BACK_S", 0.0)  # two threads' tasks: nothing given back while one runs
+    inside, release = threading.Event(), threading.Event()
+
+    def other():
+        with kernel.reused_temporaries():
+            inside.set()
+            release.wait(5)
+
+    th = threading.Thread(target=other)
+    th.start()
+    inside.wait(5)
+    with kernel.reused_temporaries():
+        pass
+    time.sleep(0.05)
+    assert "trim" not in [c[0] for c in lib.calls]
+    release.set()
+    th.join(5)
+    settle()
+    assert lib.calls[-3:] == back and [c[0] for c in lib.calls].count("trim") == 1
     monkeypatch.setattr(kernel, "_LIBC", None)  # not glibc: nothing
     with kernel.reused_temporaries():
         pass

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes
 import os
 import sys
+import threading
 import warnings
 from contextlib import contextmanager
 
@@ -127,9 +128,28 @@ def _glibc():
 _LIBC = _glibc()
 
 
+#: a process that asks for freed memory back (``MALLOC_TRIM_THRESHOLD_``) gets it once no chunk task has run in
+#: it for this long (s): back-to-back chunks reuse the heap, and an idle worker holds no chunk's temporaries
+IDLE_GIVE_BACK_S = 1.0
+
+
+class _HeapUse:
+    """The chunk tasks running in this process (a dask worker's threads may run several) and the pending
+    give-back (a :class:`threading.Timer`), under one lock."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.active = 0
+        self.timer = None
+
+
+_HEAP = _HeapUse()
+
+
 @contextmanager
 def reused_temporaries():
-    """Run a chunk task with glibc keeping freed temporaries for reuse; give them back after if the process asked.
+    """Run a chunk task with glibc keeping freed temporaries for reuse; give them back once idle if the process
+    asked.
 
     A chunk allocates and frees many arrays of a few MB (errors, outputs, the
     estimator's blocks). glibc serves them from its heap once its dynamic mmap
@@ -139,27 +159,48 @@ def reused_temporaries():
     ``mmap`` whose pages fault in again: measured +38 % CPU per chunk (N = 1024,
     53 poses: 0.40 s against 0.29 s; 15x the page faults). During the task the
     thresholds are glibc's largest adapted mmap threshold and a trim threshold
-    that keeps a chunk's freed temporaries for the next (:data:`_CHUNK_TRIM_BYTES`); after it, in such a process, the
-    environment's thresholds come back and ``malloc_trim`` returns the freed
-    memory to the system. The arithmetic does not change (bit-identical).
+    that keeps a chunk's freed temporaries for the next (:data:`_CHUNK_TRIM_BYTES`). In such a process, once
+    no chunk task has run for :data:`IDLE_GIVE_BACK_S`, the environment's thresholds come back and
+    ``malloc_trim`` returns the freed memory to the system. Giving it back after every task instead made
+    the next task fault its temporaries in again: N = 16384, 4 poses a chunk, ~6,800 page faults and ~28 ms of
+    system time per chunk, ~15 %. The arithmetic does not change (bit-identical).
     """
     lib = _LIBC
     if lib is None:
         yield
         return
-    lib.mallopt(_M_MMAP_THRESHOLD, _CHUNK_MMAP_BYTES)
-    lib.mallopt(_M_TRIM_THRESHOLD, _CHUNK_TRIM_BYTES)
+    with _HEAP.lock:
+        if _HEAP.timer is not None:  # a chunk follows the last one: keep its heap
+            _HEAP.timer.cancel()
+            _HEAP.timer = None
+        _HEAP.active += 1
+        lib.mallopt(_M_MMAP_THRESHOLD, _CHUNK_MMAP_BYTES)
+        lib.mallopt(_M_TRIM_THRESHOLD, _CHUNK_TRIM_BYTES)
     try:
         yield
     finally:
-        trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
-        if trim is not None:
-            try:
-                lib.mallopt(_M_TRIM_THRESHOLD, int(trim))
-                lib.mallopt(_M_MMAP_THRESHOLD, int(os.environ.get("MALLOC_MMAP_THRESHOLD_", _GLIBC_MMAP_DEFAULT)))
-            except ValueError:  # pragma: no cover - a malformed variable: glibc ignored it too
-                pass
-            lib.malloc_trim(0)
+        with _HEAP.lock:
+            _HEAP.active -= 1
+            if _HEAP.active == 0 and os.environ.get("MALLOC_TRIM_THRESHOLD_") is not None:
+                timer = threading.Timer(IDLE_GIVE_BACK_S, _give_back, args=(lib,))
+                timer.daemon = True
+                _HEAP.timer = timer
+                timer.start()
+
+
+def _give_back(lib) -> None:
+    """The environment's glibc thresholds back, and the freed memory trimmed: unless a chunk task started (or
+    ended, with its own give-back pending) since this one was scheduled."""
+    with _HEAP.lock:
+        if _HEAP.active or _HEAP.timer is not threading.current_thread():
+            return
+        _HEAP.timer = None
+        try:
+            lib.mallopt(_M_TRIM_THRESHOLD, int(os.environ.get("MALLOC_TRIM_THRESHOLD_", _CHUNK_TRIM_BYTES)))
+            lib.mallopt(_M_MMAP_THRESHOLD, int(os.environ.get("MALLOC_MMAP_THRESHOLD_", _GLIBC_MMAP_DEFAULT)))
+        except ValueError:  # pragma: no cover - a malformed variable: glibc ignored it too
+            pass
+        lib.malloc_trim(0)
 
 
 def pose_chunk_task(mech, model, poses, active, methods_X, r_index, cfg, conv_sizes, z_quantiles=None):
