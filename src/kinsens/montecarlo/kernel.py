@@ -258,12 +258,15 @@ def _chunk(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_
             res["rot_p95"] = np.percentile(rn, 95, axis=1)
             res["rot_max"] = rn.max(axis=1)
     # signed error of every position direction (capability): mean, std and the percentiles of ISO 22514-2
-    ep = e[rows[0]] if ok.all() else np.where(ok[None], e[rows[0]], np.nan)  # (K, P, n)
-    pct = np.percentile if ok.all() else np.nanpercentile  # nanpercentile loops over the slices: only if needed
+    every = ok.all()
+    ep = e[rows[0]] if every else np.where(ok[None], e[rows[0]], np.nan)  # (K, P, n)
+    # the nan-functions only if a machine failed: nanpercentile loops over the slices, nanmean and nanstd copy
+    # the errors first (the same sums otherwise: bit-identical, ~4x faster)
+    pct, mean, std = (np.percentile, np.mean, np.std) if every else (np.nanpercentile, np.nanmean, np.nanstd)
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a pose where every machine failed: NaN
-        res["dir_mean"] = np.nanmean(ep, axis=2).T  # (P, K)
-        res["dir_std"] = np.nanstd(ep, axis=2, ddof=1).T
+        res["dir_mean"] = mean(ep, axis=2).T  # (P, K)
+        res["dir_std"] = std(ep, axis=2, ddof=1).T
         res["dir_pct"] = pct(ep, CAPABILITY_PERCENTILES, axis=2).transpose(2, 1, 0)  # (P, K, 3)
     del ep
     if cfg.spec_mm is not None or cfg.spec_arcsec is not None:
