@@ -65,8 +65,10 @@ __all__ = [
 LOCAL_BACKENDS = ("loky", "threading", "sequential")
 _CHUNK_FLOATS = 2**20  # driver.py CHUNK_FLOATS: chunk_poses <= max(1, 2**20 // rows)
 _QUICK = {"samples": 256, "bootstrap": 20, "trajectories": 8, "mc_samples": 512}  # pipeline.mc_config(quick=True)
-#: seconds per call of the SALib analyses on the reference machine (2 cores, 2026), D = 12 sources
-_MORRIS_S = (0.007, 1e-8)   # a + b T R D, per pose and output
+#: seconds per call of the analyses on the reference machine (2 cores, 2026), D = 12 sources: Morris is kinsens'
+#: multi-output estimator (``kinsens bench``, case morris: 0.04 ms per output at T = 32, R = 100, D = 12; SALib's
+#: morris.analyze, which this constant described before, takes 3.4 ms), eFAST and delta SALib's
+_MORRIS_S = (2e-6, 1e-9)    # a + b T R D, per pose and output
 _EFAST_S = (0.04, 1.7e-6)   # a + b N R, per point and output
 _DELTA_S = (0.05, 7e-6)     # a + b N R, per point (all outputs)
 _REPORT_BYTES = 8 * 2**20   # tables, figures and the HTML report of a committed study: a few MB
@@ -307,7 +309,9 @@ class Estimate:
                f"{self.robustness_samples}, an upper bound)" if self.robustness_runs else ""),
             f"  largest array: {desc} = {format_bytes(nbytes)}",
             f"  peak memory (estimate): {format_bytes(self.peak_bytes)}",
-            f"  wall time (estimate): {wall}" + (f" at the measured rate ({rate})" if rate else ""),
+            f"  wall time (estimate): {wall}" + (f" at the measured rate ({rate})" if rate else "")
+            + ("; the computation only: the figures and the report come on top (--no-figures skips the figures)"
+               if self.wall_time_s is not None else ""),
         ]
         return "\n".join(lines)
 
