@@ -435,3 +435,34 @@ def test_bad_inputs():
         aggregate_gamboa(np.zeros((2, 3)), np.ones(3))
     with pytest.raises(ValueError, match="'axis' parameter"):
         aggregate_gamboa(np.zeros((2, 3)), np.ones(2), axis=1)
+
+
+def test_a_read_only_resample_index_is_counted_once_and_gives_the_same_bits(monkeypatch):
+    """The chunk tasks of a study pass one cached, read-only resample index: its bootstrap plan (validated
+    indices, counts, used rows) is built once and reused; a writable index, or another array, is counted anew;
+    the results are the same bits either way."""
+    Y = _batch(n_out=4)
+    r = draw_resample_index(512, 30, seed=4)
+    kw = dict(calc_second_order=True, keep_resamples=True)
+    ref = saltelli_indices(Y, 3, resample_index=r.copy(), **kw)  # writable: no plan kept
+    calls = []
+    count = sobol._count_block
+    monkeypatch.setattr(sobol, "_count_block", lambda *a: calls.append(1) or count(*a))
+    frozen = r.copy()
+    frozen.flags.writeable = False
+    for _ in range(3):
+        _equal(ref, saltelli_indices(Y, 3, resample_index=frozen, **kw))
+    assert len(calls) == 1  # one resample block (R N below the block bound), counted once for three calls
+    other = r.copy()
+    other.flags.writeable = False
+    _equal(ref, saltelli_indices(Y, 3, resample_index=other, **kw))
+    writable = r.copy()
+    _equal(ref, saltelli_indices(Y, 3, resample_index=writable, **kw))
+    _equal(ref, saltelli_indices(Y, 3, resample_index=writable, **kw))
+    assert len(calls) == 4  # another array, and a writable one twice: counted every time
+    monkeypatch.setattr(sobol, "_PLAN_MAX_FLOATS", r.size - 1)  # over the bound: not kept
+    third = r.copy()
+    third.flags.writeable = False
+    saltelli_indices(Y, 3, resample_index=third, **kw)
+    saltelli_indices(Y, 3, resample_index=third, **kw)
+    assert len(calls) == 6

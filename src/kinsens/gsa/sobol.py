@@ -51,6 +51,8 @@ References
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 from numbers import Integral
 
@@ -165,6 +167,46 @@ def _resample_index(resample_index, num_resamples, N: int, seed, owner: str):
             f"[0, {N}). Got values in [{r.min()}, {r.max()}] instead."
         )
     return np.ascontiguousarray(r, dtype=np.intp)
+
+
+#: the bootstrap plan of the last read-only resample index seen, kept while it is alive and holds at most this
+#: many count values: the chunk tasks of a study pass the same cached index (designs.resample_index) and
+#: would otherwise validate it, convert it and count it again for every call (~10 ms at N = 16384)
+_PLAN_MAX_FLOATS = 2**21
+_PLAN_LOCK = threading.Lock()
+_PLAN: dict = {}
+
+
+def _bootstrap_plan(resample_index, num_resamples, N: int, seed, owner: str):
+    """``(R, r, r_blocks, counts, used)``: the number of resamples, the validated indices (R, N) (None where the
+    counts are kept), the resample blocks (their shape depends on N and R only, not on the outputs), their counts
+    (None if they exceed ``_MAX_COUNT_FLOATS``: counted per output block from ``r`` then) and the rows any
+    resample uses. A read-only ``resample_index`` array's plan is kept
+    (:data:`_PLAN_MAX_FLOATS`) and reused by the next call given the same array; the same integers either
+    way, so results are bit-identical."""
+    src = resample_index if isinstance(resample_index, np.ndarray) and not resample_index.flags.writeable else None
+    key = None
+    if src is not None and src.size <= _PLAN_MAX_FLOATS:
+        key = (id(src), src.shape, src.dtype.str, N, num_resamples)
+        with _PLAN_LOCK:
+            ref = _PLAN.get("ref")
+            if _PLAN.get("key") == key and ref is not None and ref() is src:
+                return _PLAN["plan"]
+    r = _resample_index(resample_index, num_resamples, N, seed, owner)
+    R = r.shape[0]
+    rb = min(R, max(1, _MAX_BLOCK_FLOATS // N))
+    r_blocks = [(b0, min(R, b0 + rb)) for b0 in range(0, R, rb)]
+    counts = [_count_block(r[b0:b1], N) for b0, b1 in r_blocks] if R * N <= _MAX_COUNT_FLOATS else None
+    used = np.zeros(N, dtype=bool)
+    used[r.ravel()] = True
+    plan = (R, r if counts is None else None, r_blocks, counts, used)
+    if key is not None:
+        for a in (used, *(counts or ())):
+            a.flags.writeable = False
+        with _PLAN_LOCK:
+            _PLAN.clear()
+            _PLAN.update(key=key, ref=weakref.ref(src), plan=plan)
+    return plan
 
 
 def _count_block(r: np.ndarray, N: int) -> np.ndarray:
@@ -507,8 +549,7 @@ def _saltelli_indices(
     Y, D, N, step = _layout(Y, D, second, owner)
     conf_level = check_conf_level(conf_level, owner)
     keep = bool(keep_resamples)
-    r = _resample_index(resample_index, num_resamples, N, seed, owner)
-    R = r.shape[0]
+    R, r, r_blocks, counts, used = _bootstrap_plan(resample_index, num_resamples, N, seed, owner)
     Z = z_quantile(conf_level)
 
     lead = Y.shape[:-1]
@@ -522,13 +563,6 @@ def _saltelli_indices(
         pj = pk = np.empty(0, dtype=np.intp)
     P = pj.size
     K = 2 * D + 2 + P  # statistics per output: F1 (D), F2 (D), u, w, F3 (P)
-
-    # resample blocks: the block shape depends on N and R only (not on M)
-    rb = min(R, max(1, _MAX_BLOCK_FLOATS // N))
-    r_blocks = [(b0, min(R, b0 + rb)) for b0 in range(0, R, rb)]
-    counts = [_count_block(r[b0:b1], N) for b0, b1 in r_blocks] if R * N <= _MAX_COUNT_FLOATS else None
-    used = np.zeros(N, dtype=bool)
-    used[r.ravel()] = True
 
     per_output = 3 * n_rows + K * N + 2 * P * N + 4 * N
     mb = max(1, _MAX_BLOCK_FLOATS // per_output)
