@@ -47,3 +47,30 @@ def test_saltelli_sample_in_blocks_is_salib_bit_for_bit(monkeypatch, second):
     for max_rows in (1, 7, 100):  # whole base points per block, at least one
         got = np.concatenate([b for _, _, b in rows.blocks(max_rows)])
         assert got.tobytes() == full.tobytes()
+
+
+def test_saltelli_rows_keep_their_assembled_blocks_within_the_bound(monkeypatch):
+    """A design within ASSEMBLED_MAX_FLOATS assembles its blocks once (read-only, the same bits); a task still
+    pickles the base matrices only; a larger design is assembled on every call."""
+    import pickle
+
+    from kinsens.montecarlo import designs
+
+    rng = np.random.default_rng(3)
+    A, B = rng.random((32, 3)), rng.random((32, 3))
+    rows = designs.SaltelliRows(A, B, np.eye(3, dtype=bool), False, 5, np.array([0, 1, 3]))
+    fresh = designs.SaltelliRows(A, B, np.eye(3, dtype=bool), False, 5, np.array([0, 1, 3]))
+    calls = []
+    base = designs.SaltelliRows.base_rows
+    monkeypatch.setattr(designs.SaltelliRows, "base_rows", lambda self, *a: calls.append(1) or base(self, *a))
+    first = list(rows.blocks(40))
+    again = list(rows.blocks(40))
+    assert len(calls) == len(first) == 4  # 8 base points (5 rows each) a block: assembled once
+    assert all(a is b and not a.flags.writeable for (_, _, a), (_, _, b) in zip(first, again))
+    assert np.concatenate([b for *_, b in again]).tobytes() == fresh.full().tobytes()
+    assert len(pickle.dumps(rows)) == len(pickle.dumps(fresh))  # the kept rows do not travel
+    monkeypatch.setattr(designs, "ASSEMBLED_MAX_FLOATS", rows.shape[0] * rows.shape[1] - 1)
+    calls.clear()
+    list(fresh.blocks(40))
+    list(fresh.blocks(40))
+    assert len(calls) == 8

@@ -134,6 +134,10 @@ def saltelli_sample(problem: dict, N: int, *, calc_second_order: bool, seed: int
     return out
 
 
+#: a :class:`SaltelliRows` design of at most this many values keeps its assembled rows (:meth:`SaltelliRows.blocks`)
+ASSEMBLED_MAX_FLOATS = 2**22
+
+
 class SaltelliRows:
     """A Saltelli design held as its two scaled base matrices; its rows assembled on demand, a block at a time.
 
@@ -166,6 +170,10 @@ class SaltelliRows:
     def n_rows(self) -> int:
         return self.shape[0]
 
+    def __getstate__(self):
+        # the assembled rows stay in this process: a task carries the base matrices only
+        return {k: v for k, v in self.__dict__.items() if k != "_assembled"}
+
     def base_rows(self, b0: int, b1: int) -> np.ndarray:
         """The rows of base points ``b0 .. b1 - 1``: shape ((b1 - b0) per, n_sources)."""
         A, B, member = self.A[b0:b1, None, :], self.B[b0:b1, None, :], self.member[None]
@@ -181,12 +189,30 @@ class SaltelliRows:
         return out
 
     def blocks(self, max_rows: int):
-        """``(r0, r1, rows)`` over the design, whole base points of at most ``max_rows`` rows (at least one)."""
+        """``(r0, r1, rows)`` over the design, whole base points of at most ``max_rows`` rows (at least one).
+
+        A design of at most :data:`ASSEMBLED_MAX_FLOATS` values keeps its assembled blocks (read-only) for the
+        next call: every chunk task of a process reads the same rows (N = 16384, D = 12: 22 MB, assembled in
+        ~10 ms per chunk otherwise); a larger one is assembled a block at a time, on every call.
+        """
+        kept = self.__dict__.setdefault("_assembled", {})
+        if max_rows in kept:
+            yield from kept[max_rows]
+            return
+        keep = self.shape[0] * self.shape[1] <= ASSEMBLED_MAX_FLOATS
         step = max(1, max_rows // self.per)
         N = self.A.shape[0]
+        out = []
         for b0 in range(0, N, step):
             b1 = min(N, b0 + step)
-            yield b0 * self.per, b1 * self.per, self.base_rows(b0, b1)
+            rows = self.base_rows(b0, b1)
+            if keep:
+                rows.flags.writeable = False
+                out.append((b0 * self.per, b1 * self.per, rows))
+            yield b0 * self.per, b1 * self.per, rows
+        if keep:
+            kept.clear()
+            kept[max_rows] = out
 
     def full(self) -> np.ndarray:
         """The whole design, (n_rows, n_sources)."""
