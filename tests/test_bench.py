@@ -93,3 +93,32 @@ def test_quick_bench_runs_every_case(tmp_path):
 def test_bench_only_some_cases(tmp_path):
     with pytest.raises(ValueError, match="unknown cases"):
         bench.main_bench(quick=True, out=tmp_path / "x", quiet=True, only=["nope"])
+
+
+def test_kernel_probe_child_runs_the_drivers_chunk_task(capsys):
+    """The kernel-capacity probe's child: the flagship's chunk task as the driver sends it (its per-pose results
+    are run_monte_carlo's, bit for bit), timed from the common start and marked late if it missed it."""
+    import time
+    from pathlib import Path
+
+    from kinsens.montecarlo import run_monte_carlo
+    from kinsens.montecarlo.kernel import chunk_task
+    from kinsens.pipeline import mc_config
+
+    study = Path(bench.__file__).resolve().parents[3] / bench.STUDY_FILE
+    spec, ctx = bench._flagship(study)
+    task = bench._kernel_task(spec, ctx, 64, 2)
+    part = chunk_task(*task)
+    cfg = mc_config(spec, samples=64, n_jobs=1)
+    ws = ctx.workspace
+    ref = run_monte_carlo(ctx.mechanism, "closed-loop", ws.q[:2], ctx.tolerances, ["sobol"], cfg, spec.seed,
+                          labels=ws.labels[:2], points=ws.points[:2])
+    for key in ("sobol_S1", "sobol_ST", "p95"):
+        assert part[key].tobytes() == np.ascontiguousarray(ref.per_pose[key]).tobytes(), key
+    for ahead, late in ((-1.0, True), (3.0, False)):  # ready 3 s ahead: it waits for the start
+        t0 = time.time()
+        bench._child(["kernel_spin", json.dumps({"study": str(study), "samples": 64, "poses": 1, "chunks": 2,
+                                                 "start": t0 + ahead})])
+        out = json.loads(capsys.readouterr().out.split(bench._MARK)[-1])
+        assert out["wall_s"] > 0 and out["late"] is late
+        assert late or time.time() >= t0 + ahead

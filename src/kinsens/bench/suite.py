@@ -640,6 +640,20 @@ def _child(argv) -> None:
                "active_sources": int(result.tolerances.active.sum())}
     elif case == "gemm":
         res = {"ms": _gemm_times(args["budget_s"])}
+    elif case == "kernel_spin":
+        # the chunk kernel's own capacity: one process' chunk tasks (no joblib, no transport), from a common start
+        from kinsens.montecarlo.kernel import chunk_task
+
+        spec, ctx = _flagship(Path(args["study"]))
+        task = _kernel_task(spec, ctx, args["samples"], args["poses"])
+        chunk_task(*task)  # the design drawn, the kernels loaded
+        late = time.time() > args["start"]  # not ready at the common start: the loops did not overlap throughout
+        while time.time() < args["start"]:
+            time.sleep(0.001)
+        t0 = time.perf_counter()
+        for _ in range(args["chunks"]):
+            chunk_task(*task)
+        res = {"wall_s": time.perf_counter() - t0, "late": late}
     elif case == "spin":
         # parallel-capacity probe: wait for a common start, then a CPU-bound loop
         while time.time() < args["start"]:
@@ -915,6 +929,48 @@ def _probe_parallel(seconds: float, repeats: int = 3) -> dict:
         pairs.append(pair)
         caps.append(2.0 * alone / max(pair))
     return {"alone_s": alone_s, "pair_s": pairs, "capacities": caps, "capacity": float(np.median(caps))}
+
+
+def _kernel_task(spec, ctx, samples: int, poses: int) -> tuple:
+    """The arguments of one closed-loop Sobol chunk task of the flagship at ``samples`` over its first ``poses``
+    poses, as the driver builds them (the design's and the bootstrap's recipes)."""
+    from kinsens.montecarlo.designs import ResampleRecipe, sample_methods
+    from kinsens.pipeline import mc_config
+    from kinsens.seeds import spawn, study_seeds
+
+    mech, tol = ctx.mechanism, ctx.tolerances
+    cfg = mc_config(spec, samples=samples, n_jobs=1)
+    seeds = study_seeds(spec.seed)
+    X = sample_methods(["sobol"], tol, cfg, seeds)
+    q = ctx.workspace.q[:poses]
+    return (mech, "closed-loop", q, mech.jacobian("closed-loop", q), tol.active, X,
+            ResampleRecipe.of(cfg.samples, cfg.bootstrap, seeds["bootstrap"]), spawn(seeds["pose"], poses), cfg, [])
+
+
+def _probe_kernel(study_path: Path, samples: int, poses: int, chunks: int, repeats: int = 3) -> dict:
+    """The chunk kernel alone vs two copies at once (each a process running ``chunks`` chunk tasks from a common
+    start, no joblib): the ceiling an n_jobs = 2 Monte-Carlo stage can reach on this machine, which the CPU-bound
+    loop of :func:`_probe_parallel` does not show where the kernel's memory traffic shares the cores' caches
+    and memory bandwidth."""
+    code = "import sys; from kinsens.bench.suite import _child; _child(sys.argv[1:])"
+    args = {"study": str(study_path), "samples": samples, "poses": poses, "chunks": chunks}
+    start_s = 3 * _PROBE_START_S  # the study's imports and the first chunk before the common start
+    alone_s, pairs, caps = [], [], []
+    for _ in range(repeats):
+        alone = _run_child("kernel_spin", {**args, "start": time.time() + start_s}, sample_memory=False)["wall_s"]
+        start = time.time() + start_s
+        procs = [subprocess.Popen([sys.executable, "-c", code, "kernel_spin", json.dumps({**args, "start": start})],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_child_env())
+                 for _ in range(2)]
+        got = [_child_result(p.communicate()[0]) for p in procs]
+        if any(g["late"] for g in got):  # a copy started after the other: not a measurement of two at once
+            continue
+        pair = [g["wall_s"] for g in got]
+        alone_s.append(alone)
+        pairs.append(pair)
+        caps.append(2.0 * alone / max(pair))
+    return {"alone_s": alone_s, "pair_s": pairs, "capacities": caps,
+            "capacity": float(np.median(caps)) if caps else float("nan")}
 
 
 def _gemm_times(budget_s: float) -> list[float]:
@@ -1307,6 +1363,10 @@ def _case_scaling(s: BenchSettings, spec, ctx) -> dict:
         res["profile_kinsens"] = rows
         res["values"].update({"serial_fraction": serial, "sampling_fraction": sample / total,
                               "amdahl_bound_2_workers": 1.0 / (serial + (1.0 - serial) / 2.0)})
+        if not s.quick:  # the kernel's own two-process ceiling (~30 s: two repeats of one and two processes)
+            kp = _probe_kernel(Path(spec.path), n_big, default_chunk, chunks=10, repeats=2)
+            res["kernel_probe"] = kp
+            res["values"]["kernel_capacity"] = kp["capacity"]
     return res
 
 
@@ -1840,6 +1900,16 @@ def _notes_scaling(c, t, notes, cap, stall, blas_txt, caps=()):
             each = ", ".join(f"{x:.2f}×" for x in caps)
             why.append(f"The machine's capacity was short of it: a CPU-bound loop run as two processes at once "
                        f"got {cap:.2f}× the throughput of one (median of the probes: {each}).")
+        kc = v.get("kernel_capacity")
+        if kc is not None and math.isfinite(kc):
+            each = ", ".join(f"{x:.2f}×" for x in sc["kernel_probe"]["capacities"])
+            why.append(f"The chunk kernel itself, run as two processes at once (each its own chunk tasks of "
+                       f"{ss['default_chunk_poses']} poses at N = {ss['speedup_N']} from a common start: no joblib, no "
+                       f"transport), got {kc:.2f}× the throughput of one ({each}), the CPU-bound loop {cap:.2f}×"
+                       + (": two copies of the kernel slow each other down more than two loops do (what the two "
+                          "vCPUs share: caches, memory bandwidth, on hyperthreads the vector units)"
+                          if kc < cap - 0.1 else "") + f". The n_jobs = 2 stage reached {100 * sp / kc:.0f} % of "
+                       f"the kernel's ceiling.")
         if ss["default_chunks"] % 2:
             why.append(f"The default chunking gives {ss['default_chunks']} chunk(s) for 2 workers, so one "
                        f"worker idles for part of the run.")
