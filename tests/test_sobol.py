@@ -466,3 +466,16 @@ def test_a_read_only_resample_index_is_counted_once_and_gives_the_same_bits(monk
     saltelli_indices(Y, 3, resample_index=third, **kw)
     saltelli_indices(Y, 3, resample_index=third, **kw)
     assert len(calls) == 6
+
+
+def test_the_kept_bootstrap_plan_is_freed_with_its_index():
+    import gc
+
+    Y = _batch(n_out=2)
+    r = draw_resample_index(512, 10, seed=8)
+    r.flags.writeable = False
+    saltelli_indices(Y, 3, resample_index=r, calc_second_order=True)
+    assert sobol._PLAN.get("plan") is not None
+    del r
+    gc.collect()
+    assert not sobol._PLAN

@@ -949,9 +949,9 @@ def _kernel_task(spec, ctx, samples: int, poses: int) -> tuple:
 
 def _probe_kernel(study_path: Path, samples: int, poses: int, chunks: int, repeats: int = 3) -> dict:
     """The chunk kernel alone vs two copies at once (each a process running ``chunks`` chunk tasks from a common
-    start, no joblib): the ceiling an n_jobs = 2 Monte-Carlo stage can reach on this machine, which the CPU-bound
-    loop of :func:`_probe_parallel` does not show where the kernel's memory traffic shares the cores' caches
-    and memory bandwidth."""
+    start, no joblib): the ceiling an n_jobs = 2 Monte-Carlo stage can reach on this machine. It can lie below
+    the CPU-bound loop's of :func:`_probe_parallel`: the kernel also shares what the two vCPUs share (caches,
+    memory bandwidth, on hyperthreads the vector units)."""
     code = "import sys; from kinsens.bench.suite import _child; _child(sys.argv[1:])"
     args = {"study": str(study_path), "samples": samples, "poses": poses, "chunks": chunks}
     start_s = 3 * _PROBE_START_S  # the study's imports and the first chunk before the common start

@@ -169,8 +169,8 @@ def _resample_index(resample_index, num_resamples, N: int, seed, owner: str):
     return np.ascontiguousarray(r, dtype=np.intp)
 
 
-#: the bootstrap plan of the last read-only resample index seen, kept while it is alive and holds at most this
-#: many count values: the chunk tasks of a study pass the same cached index (designs.resample_index) and
+#: the bootstrap plan of the last read-only resample index seen, kept while that array lives, if it holds at most
+#: this many count values: the chunk tasks of a study pass the same cached index (designs.resample_index) and
 #: would otherwise validate it, convert it and count it again for every call (~10 ms at N = 16384)
 _PLAN_MAX_FLOATS = 2**21
 _PLAN_LOCK = threading.Lock()
@@ -205,8 +205,14 @@ def _bootstrap_plan(resample_index, num_resamples, N: int, seed, owner: str):
             a.flags.writeable = False
         with _PLAN_LOCK:
             _PLAN.clear()
-            _PLAN.update(key=key, ref=weakref.ref(src), plan=plan)
+            _PLAN.update(key=key, ref=weakref.ref(src, _drop_plan), plan=plan)
     return plan
+
+
+def _drop_plan(ref) -> None:
+    """The kept plan's index was freed: free the plan too (unless another index's plan replaced it)."""
+    if _PLAN.get("ref") is ref:
+        _PLAN.clear()
 
 
 def _count_block(r: np.ndarray, N: int) -> np.ndarray:
