@@ -901,6 +901,29 @@ def _machine() -> dict:
 _PROBE_START_S = 2.0
 
 
+def _alone_and_pair(case: str, args: dict, alone_start_s: float, pair_start_s: float, repeats: int) -> dict:
+    """The child ``case`` run alone, then as two processes at once from a common start, ``repeats`` times: the
+    wall times and, per repeat, the capacity ``2 alone / slower of the pair`` (a repeat in which a copy reported
+    it missed the common start, ``late``, is not counted), and their median."""
+    code = "import sys; from kinsens.bench.suite import _child; _child(sys.argv[1:])"
+    alone_s, pairs, caps = [], [], []
+    for _ in range(repeats):
+        alone = _run_child(case, {**args, "start": time.time() + alone_start_s}, sample_memory=False)["wall_s"]
+        start = time.time() + pair_start_s
+        procs = [subprocess.Popen([sys.executable, "-c", code, case, json.dumps({**args, "start": start})],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_child_env())
+                 for _ in range(2)]
+        got = [_child_result(p.communicate()[0]) for p in procs]
+        if any(g.get("late") for g in got):  # a copy started after the other: not a measurement of two at once
+            continue
+        pair = [g["wall_s"] for g in got]
+        alone_s.append(alone)
+        pairs.append(pair)
+        caps.append(2.0 * alone / max(pair))
+    return {"alone_s": alone_s, "pair_s": pairs, "capacities": caps,
+            "capacity": float(np.median(caps)) if caps else float("nan")}
+
+
 def _probe_parallel(seconds: float, repeats: int = 3) -> dict:
     """CPU-bound loop alone vs two copies at once, ``repeats`` times (median): the ceiling of an n_jobs=2
     speed-up. The machine's capacity varies from minute to minute where the host shares its CPUs (single probes
@@ -911,24 +934,7 @@ def _probe_parallel(seconds: float, repeats: int = 3) -> dict:
         s += i
     per_it = (time.perf_counter() - t0) / 200_000
     iterations = max(100_000, int(seconds / per_it))
-    code = "import sys; from kinsens.bench.suite import _child; _child(sys.argv[1:])"
-    alone_s, pairs, caps = [], [], []
-    for _ in range(repeats):
-        alone = _run_child("spin", {"start": time.time() + _PROBE_START_S / 2, "iterations": iterations},
-                           sample_memory=False)["wall_s"]
-        start = time.time() + _PROBE_START_S
-        procs = [subprocess.Popen([sys.executable, "-c", code, "spin",
-                                   json.dumps({"start": start, "iterations": iterations})],
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_child_env())
-                 for _ in range(2)]
-        pair = []
-        for p in procs:
-            out, _ = p.communicate()
-            pair.append(_child_result(out)["wall_s"])
-        alone_s.append(alone)
-        pairs.append(pair)
-        caps.append(2.0 * alone / max(pair))
-    return {"alone_s": alone_s, "pair_s": pairs, "capacities": caps, "capacity": float(np.median(caps))}
+    return _alone_and_pair("spin", {"iterations": iterations}, _PROBE_START_S / 2, _PROBE_START_S, repeats)
 
 
 def _kernel_task(spec, ctx, samples: int, poses: int) -> tuple:
@@ -952,25 +958,9 @@ def _probe_kernel(study_path: Path, samples: int, poses: int, chunks: int, repea
     start, no joblib): the ceiling an n_jobs = 2 Monte-Carlo stage can reach on this machine. It can lie below
     the CPU-bound loop's of :func:`_probe_parallel`: the kernel also shares what the two vCPUs share (caches,
     memory bandwidth, on hyperthreads the vector units)."""
-    code = "import sys; from kinsens.bench.suite import _child; _child(sys.argv[1:])"
-    args = {"study": str(study_path), "samples": samples, "poses": poses, "chunks": chunks}
     start_s = 3 * _PROBE_START_S  # the study's imports and the first chunk before the common start
-    alone_s, pairs, caps = [], [], []
-    for _ in range(repeats):
-        alone = _run_child("kernel_spin", {**args, "start": time.time() + start_s}, sample_memory=False)["wall_s"]
-        start = time.time() + start_s
-        procs = [subprocess.Popen([sys.executable, "-c", code, "kernel_spin", json.dumps({**args, "start": start})],
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_child_env())
-                 for _ in range(2)]
-        got = [_child_result(p.communicate()[0]) for p in procs]
-        if any(g["late"] for g in got):  # a copy started after the other: not a measurement of two at once
-            continue
-        pair = [g["wall_s"] for g in got]
-        alone_s.append(alone)
-        pairs.append(pair)
-        caps.append(2.0 * alone / max(pair))
-    return {"alone_s": alone_s, "pair_s": pairs, "capacities": caps,
-            "capacity": float(np.median(caps)) if caps else float("nan")}
+    return _alone_and_pair("kernel_spin", {"study": str(study_path), "samples": samples, "poses": poses,
+                                           "chunks": chunks}, start_s, start_s, repeats)
 
 
 def _gemm_times(budget_s: float) -> list[float]:

@@ -91,7 +91,7 @@ def start_workers(mech, models, q, config, design=None, resamples=None) -> Warmu
         n = effective_n_jobs(config.n_jobs)
         if n <= 1:
             return Warmup()
+        zq = z_quantiles(config.conf_level)
         gen = Parallel(return_as="generator_unordered")(
-            delayed(warm_worker)(mech, tuple(models), np.asarray(q[:1]), design, resamples,
-                                 z_quantiles(config.conf_level)) for _ in range(n))
+            delayed(warm_worker)(mech, tuple(models), np.asarray(q[:1]), design, resamples, zq) for _ in range(n))
     return Warmup(gen)
