@@ -187,7 +187,7 @@ def _bootstrap_plan(resample_index, num_resamples, N: int, seed, owner: str):
     src = resample_index if isinstance(resample_index, np.ndarray) and not resample_index.flags.writeable else None
     key = None
     if src is not None and src.size <= _PLAN_MAX_FLOATS:
-        key = (id(src), src.shape, src.dtype.str, N, num_resamples)
+        key = (N, num_resamples)  # with the array itself (its weakref): the shape and dtype are its own
         with _PLAN_LOCK:
             ref = _PLAN.get("ref")
             if _PLAN.get("key") == key and ref is not None and ref() is src:
