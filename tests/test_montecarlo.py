@@ -560,7 +560,8 @@ def test_a_second_run_reuses_the_heap_instead_of_faulting_it_in_again(par2, monk
 
 def test_direction_statistics_equal_the_nan_functions_bit_for_bit(par2):
     """dir_mean / dir_std / dir_pct: where every machine assembles, the plain numpy reductions give the very bits
-    of nanmean / nanstd / nanpercentile (which the kernel uses only when a machine failed)."""
+    of nanmean / nanstd / nanpercentile (which the kernel uses only when a machine failed); p95 is
+    np.percentile's. 256 samples: 3,584 rows per pose, past percentile_rows' whole-row sort."""
     from kinsens.montecarlo.designs import MCConfig, sample_methods
     from kinsens.montecarlo.kernel import CAPABILITY_PERCENTILES, chunk_task, exact_errors
     from kinsens.seeds import spawn, study_seeds
@@ -568,7 +569,7 @@ def test_direction_statistics_equal_the_nan_functions_bit_for_bit(par2):
 
     q = par2.inverse(np.array([[0.0, 560.0], [40.0, 520.0], [-60.0, 600.0]]))
     tol = tolerance_set(par2.sources, linear=0.05, angular=0.05)
-    cfg = MCConfig(samples=64, bootstrap=10, n_jobs=1, convergence=False)
+    cfg = MCConfig(samples=256, bootstrap=10, n_jobs=1, convergence=False)
     seeds = study_seeds(5)
     X = dict(sample_methods(["sobol"], tol, cfg, seeds))
     res = chunk_task(par2, "closed-loop", q, par2.jacobian("closed-loop", q), tol.active, X, None,
@@ -579,3 +580,4 @@ def test_direction_statistics_equal_the_nan_functions_bit_for_bit(par2):
     assert res["dir_mean"].tobytes() == np.nanmean(ep, axis=2).T.tobytes()
     assert res["dir_std"].tobytes() == np.nanstd(ep, axis=2, ddof=1).T.tobytes()
     assert res["dir_pct"].tobytes() == np.nanpercentile(ep, CAPABILITY_PERCENTILES, axis=2).transpose(2, 1, 0).tobytes()
+    assert res["p95"].tobytes() == np.percentile(np.sqrt(np.einsum("kpn,kpn->pn", ep, ep)), 95, axis=1).tobytes()

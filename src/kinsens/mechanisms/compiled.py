@@ -101,8 +101,11 @@ def use_compiled(compiled) -> bool:
 _OPTIONS = {"fastmath": False, "error_model": "numpy", "nogil": True}
 
 
-def jit(fn):
+def jit(fn, signature=None):
     """``numba.njit(cache=True, fastmath=False)``, falling back to an uncached ``njit``.
+
+    ``signature`` (a numba signature string, optional) compiles one specialisation now instead of one per
+    argument layout on first use (``float64[:, :]`` takes C-contiguous and strided arrays alike).
 
     numba raises at decoration time when no cache location is writable (the
     package directory read-only and no user-wide cache directory): the
@@ -110,10 +113,11 @@ def jit(fn):
     """
     import numba
 
+    args = () if signature is None else (signature,)
     try:
-        return numba.njit(cache=True, **_OPTIONS)(fn)
+        return numba.njit(*args, cache=True, **_OPTIONS)(fn)
     except RuntimeError:
-        return numba.njit(cache=False, **_OPTIONS)(fn)
+        return numba.njit(*args, cache=False, **_OPTIONS)(fn)
 
 
 # --------------------------------------------------------------------------- #

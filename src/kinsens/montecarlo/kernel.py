@@ -18,6 +18,7 @@ from kinsens.gsa.sobol import (
 )
 from kinsens.mechanisms.base import ARCSEC_PER_RAD
 from kinsens.montecarlo.designs import POINT_METHODS, Design, resample_index, row_blocks
+from kinsens.montecarlo.percentiles import percentile_rows
 from kinsens.seeds import seed_int
 
 __all__ = ['CAPABILITY_PERCENTILES', 'FK_ROWS', 'linear_contributions', 'error_outputs', 'exact_errors', 'chunk_task',
@@ -225,6 +226,10 @@ def chunk_task(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, c
         return _chunk(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes)
 
 
+def _nanpercentile_rows(a, q):
+    return np.nanpercentile(a, q, axis=-1)
+
+
 def _chunk(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_sizes):
     D = int(active.sum())
     if isinstance(methods_X, Design):
@@ -245,7 +250,7 @@ def _chunk(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_
         res["std"] = nrm.std(axis=1)
         res["rms"] = np.sqrt((nrm * nrm).mean(axis=1))
         res["max"] = nrm.max(axis=1)
-        res["p95"] = np.percentile(nrm, 95, axis=1)
+        res["p95"] = percentile_rows(nrm, 95)
         np.subtract(e[pos], d, out=d)  # the linearisation error of the position (mm), in place
         dn = np.sqrt(np.einsum("kpn,kpn->pn", d, d))
         del d
@@ -255,19 +260,20 @@ def _chunk(mech, model, q, J, active, methods_X, r_index, pose_seeds, cfg, conv_
         if len(rows) > 1:  # the orientation error norm, rad
             rn = Y[:, e.shape[0] + 1, :]
             res["rot_mean"] = rn.mean(axis=1)
-            res["rot_p95"] = np.percentile(rn, 95, axis=1)
+            res["rot_p95"] = percentile_rows(rn, 95)
             res["rot_max"] = rn.max(axis=1)
     # signed error of every position direction (capability): mean, std and the percentiles of ISO 22514-2
     every = ok.all()
     ep = e[rows[0]] if every else np.where(ok[None], e[rows[0]], np.nan)  # (K, P, n)
     # the nan-functions only if a machine failed: nanpercentile loops over the slices, nanmean and nanstd copy
-    # the errors first (the same sums otherwise: bit-identical, ~4x faster)
-    pct, mean, std = (np.percentile, np.mean, np.std) if every else (np.nanpercentile, np.nanmean, np.nanstd)
+    # the errors first (the same sums otherwise: bit-identical, ~4x faster); percentile_rows: np.percentile's
+    # values by exact selection (kinsens.montecarlo.percentiles)
+    pct, mean, std = (percentile_rows, np.mean, np.std) if every else (_nanpercentile_rows, np.nanmean, np.nanstd)
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a pose where every machine failed: NaN
         res["dir_mean"] = mean(ep, axis=2).T  # (P, K)
         res["dir_std"] = std(ep, axis=2, ddof=1).T
-        res["dir_pct"] = pct(ep, CAPABILITY_PERCENTILES, axis=2).transpose(2, 1, 0)  # (P, K, 3)
+        res["dir_pct"] = pct(ep, CAPABILITY_PERCENTILES).transpose(2, 1, 0)  # (P, K, 3)
     del ep
     if cfg.spec_mm is not None or cfg.spec_arcsec is not None:
         meets = ok.copy()

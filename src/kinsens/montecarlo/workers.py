@@ -40,12 +40,14 @@ def warm_worker(mech, models, q, design=None, resamples=None, z_quantiles=None) 
 
     from kinsens.gsa.morris import morris_indices
     from kinsens.montecarlo.designs import resample_index
+    from kinsens.montecarlo.percentiles import percentile_rows
 
     remember_z_quantiles(z_quantiles)
     # Morris' compiled bootstrap (its first call loads the kernel and checks it once per process): two
     # one-source trajectories, at a confidence level whose quantile is known here if the parent sent one
     morris_indices(np.array([[0.0], [0.5], [0.5], [0.0]]), np.array([[0.0, 1.0, 2.0, 1.0]]), num_resamples=2,
                    conf_level=next(iter(z_quantiles or {}), 0.95), seed=np.array([1]))
+    percentile_rows(np.zeros((1, 2)), 50.0)  # its compiled selection (loaded once per process)
     if design is not None:
         design.sources()
     if resamples is not None:
