@@ -165,6 +165,49 @@ def rotation_error(R_pert: np.ndarray, R_nom: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(shape + (3,))
 
 
+#: per-sample preparations of read-only sample blocks: {id(rows): (weakref to rows, {key: (value, bytes)})}
+_PER_SAMPLE: dict = {}
+#: at most this many bytes of preparations are kept per process (the oldest blocks are dropped first)
+PER_SAMPLE_MAX_BYTES = 128 * 2**20
+
+
+def per_sample(rows: np.ndarray, key, build):
+    """``build()``, a tuple of arrays that depends only on the sample rows ``rows`` and on ``key`` (hashable: the
+    model and the nominal geometry), kept while ``rows`` lives if ``rows`` is read-only.
+
+    A Saltelli design's assembled blocks are read-only and kept by the process
+    (:meth:`kinsens.montecarlo.designs.SaltelliRows.blocks`): every chunk task
+    of the process evaluates the same row objects at other poses, so a
+    mechanism's per-machine geometry (perturbed parameters, cos/sin of the
+    offsets, contiguous copies) is built once per block instead of once per
+    chunk. A writable array may change under the same identity: it is built
+    afresh. The values are the same either way (the same operations on the same rows).
+    """
+    if rows.flags.writeable:
+        return build()
+    import weakref
+
+    ident = id(rows)
+    entry = _PER_SAMPLE.get(ident)
+    if entry is None or entry[0]() is not rows:
+        entry = (weakref.ref(rows, lambda _, ident=ident: _PER_SAMPLE.pop(ident, None)), {})
+        _PER_SAMPLE[ident] = entry
+    kept = entry[1]
+    if key in kept:
+        return kept[key][0]
+    value = build()
+    size = sum(a.nbytes for a in value)
+    kept[key] = (value, size)
+    total = sum(b for _, k in _PER_SAMPLE.values() for _, b in k.values())
+    for other in list(_PER_SAMPLE):  # the oldest blocks first, never the one just built
+        if total <= PER_SAMPLE_MAX_BYTES or other == ident:
+            break
+        total -= sum(b for _, b in _PER_SAMPLE.pop(other)[1].values())
+    if total > PER_SAMPLE_MAX_BYTES:  # this block alone is over the bound: not kept
+        del kept[key]
+    return value
+
+
 def check_model(model: str, owner: str = "the mechanism") -> str:
     """``model`` if it is one of :data:`MODELS`, else ValueError (the one message shape)."""
     return check_choice(model, MODELS, "model", owner)

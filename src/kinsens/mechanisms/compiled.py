@@ -45,7 +45,8 @@ from functools import cache
 
 import numpy as np
 
-__all__ = ["available", "enabled", "numpy_paths", "hexapod_closure", "jit", "par2_chain_sum", "par2_closed_loop", "use_compiled"]
+__all__ = ["available", "enabled", "numpy_paths", "hexapod_closure", "jit", "par2_chain_sum", "par2_chain_sum_samples",
+           "par2_closed_loop", "par2_closed_loop_samples", "use_compiled"]
 
 
 @cache
@@ -157,25 +158,31 @@ def _par2():
     return jit(_par2_kernel)
 
 
-def par2_closed_loop(q1, q2, e1, e2, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq, side):
-    """The compiled PAR2 closed-loop forward kinematics; arguments as prepared by ``PAR2._closed_loop_position``.
+def par2_closed_loop_samples(e1, e2, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq) -> tuple:
+    """The per-sample inputs of :func:`par2_closed_loop` (arguments as prepared by ``PAR2._closed_loop_samples``):
+    cos/sin of the encoder offsets and contiguous float64 copies of the per-sample geometry (n,)."""
+    e1, e2 = (np.ascontiguousarray(a, dtype=float) for a in (e1, e2))
+    return (np.cos(e1), np.sin(e1), np.cos(e2), np.sin(e2),
+            *(np.ascontiguousarray(a, dtype=float) for a in (D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq)))
 
-    ``q1, q2`` (P,) the commanded motor angles, ``e1, e2`` (n,) the encoder
-    offsets, the rest per-sample geometry (n,) and the nominal side (P,).
-    The numpy path takes ``cos(q + e)``; this kernel takes
-    ``cos q cos e − sin q sin e`` (and the sine likewise) from P + n
-    trigonometric evaluations instead of P × n: equal to ~1 ulp of the
-    cosine (the rounding of ``q + e`` itself is of that size). Returns
-    ``(out (2, P, n), ok (P, n))``.
+
+def par2_closed_loop(q1, q2, samples, side):
+    """The compiled PAR2 closed-loop forward kinematics.
+
+    ``q1, q2`` (P,) the commanded motor angles, ``samples`` the per-sample
+    inputs (:func:`par2_closed_loop_samples`: the encoder offsets' cos/sin and
+    the perturbed geometry) and ``side`` (P,) the nominal side. The numpy path
+    takes ``cos(q + e)``; this kernel takes ``cos q cos e − sin q sin e`` (and
+    the sine likewise) from P + n trigonometric evaluations instead of P × n:
+    equal to ~1 ulp of the cosine (the rounding of ``q + e`` itself is of that
+    size). Returns ``(out (2, P, n), ok (P, n))``.
     """
-    P, n = len(q1), len(e1)
+    P, n = len(q1), len(samples[0])
     out = np.empty((2, P, n))
     ok = np.empty((P, n), dtype=np.bool_)
-    trig = [f(np.ascontiguousarray(a, dtype=float)) for a in (q1, q2, e1, e2) for f in (np.cos, np.sin)]
-    cq1, sq1, cq2, sq2, ce1, se1, ce2, se2 = trig
-    rest = [np.ascontiguousarray(a, dtype=float) for a in (D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq, side)]
+    cq1, sq1, cq2, sq2 = (f(np.ascontiguousarray(a, dtype=float)) for a in (q1, q2) for f in (np.cos, np.sin))
     with np.errstate(all="ignore"):
-        _par2()(cq1, sq1, cq2, sq2, ce1, se1, ce2, se2, *rest, out, ok)
+        _par2()(cq1, sq1, cq2, sq2, *samples, np.ascontiguousarray(side, dtype=float), out, ok)
     return out, ok
 
 
@@ -213,26 +220,30 @@ def _par2_sum():
     return jit(_par2_sum_kernel)
 
 
-def par2_chain_sum(q, e1, e2, La, Lb, D, d, x0, z0, c0):
+def par2_chain_sum_samples(e1, e2, La, Lb, D, d) -> tuple:
+    """The per-sample inputs of :func:`par2_chain_sum`: cos/sin of the offsets ``e1, e2`` (2, n) of φ1i and φ2i and
+    contiguous (2, n) float64 copies of the perturbed lengths ``La, Lb, D, d`` per chain."""
+    e1, e2 = (np.ascontiguousarray(a, dtype=float) for a in (e1, e2))
+    return (np.cos(e1), np.sin(e1), np.cos(e2), np.sin(e2),
+            *(np.ascontiguousarray(a, dtype=float) for a in (La, Lb, D, d)))
+
+
+def par2_chain_sum(q, samples, x0, z0, c0):
     """The compiled PAR2 chain-sum position; arguments as prepared by ``PAR2._chain_sum_position``.
 
-    ``q`` (P, 4) the commanded angles, ``e1, e2`` (2, n) the offsets of φ1i and
-    φ2i, ``La, Lb, D, d`` (2, n) the perturbed lengths per chain, ``x0, z0``
-    (2, P) the nominal chain positions and ``c0`` (P, 2) the nominal forward
-    position. The same operations per element as the numpy path, except
-    ``cos(q + e)`` taken by angle addition (as :func:`par2_closed_loop`).
-    Returns ``out (2, P, n)``.
+    ``q`` (P, 4) the commanded angles, ``samples`` the per-sample inputs
+    (:func:`par2_chain_sum_samples`), ``x0, z0`` (2, P) the nominal chain
+    positions and ``c0`` (P, 2) the nominal forward position. The same
+    operations per element as the numpy path, except ``cos(q + e)`` taken by
+    angle addition (as :func:`par2_closed_loop`). Returns ``out (2, P, n)``.
     """
-    P, n = q.shape[0], e1.shape[1]
+    P, n = q.shape[0], samples[0].shape[1]
     out = np.empty((2, P, n))
     qa = np.ascontiguousarray(q[:, [0, 2]].T, dtype=float)  # φ1i, (2, P)
     qb = np.ascontiguousarray(q[:, [1, 3]].T, dtype=float)  # φ2i
-    e1 = np.ascontiguousarray(e1, dtype=float)
-    e2 = np.ascontiguousarray(e2, dtype=float)
-    rest = [np.ascontiguousarray(a, dtype=float) for a in (La, Lb, D, d, x0, z0, c0[:, 0], c0[:, 1])]
+    rest = [np.ascontiguousarray(a, dtype=float) for a in (x0, z0, c0[:, 0], c0[:, 1])]
     with np.errstate(all="ignore"):
-        _par2_sum()(np.cos(qa), np.sin(qa), np.cos(qb), np.sin(qb), np.cos(e1), np.sin(e1), np.cos(e2), np.sin(e2),
-                    *rest, out)
+        _par2_sum()(np.cos(qa), np.sin(qa), np.cos(qb), np.sin(qb), *samples, *rest, out)
     return out
 
 

@@ -44,8 +44,8 @@ import numpy as np
 
 from kinsens._validation import check_positive
 
-from .base import ErrorSource, Mechanism, SingularPoseError, UnreachableError, check_model, register
-from .compiled import par2_chain_sum, par2_closed_loop, use_compiled
+from .base import ErrorSource, Mechanism, SingularPoseError, UnreachableError, check_model, per_sample, register
+from .compiled import par2_chain_sum, par2_chain_sum_samples, par2_closed_loop, par2_closed_loop_samples, use_compiled
 
 __all__ = ["PAR2"]
 
@@ -285,10 +285,13 @@ class PAR2(Mechanism):
         :func:`kinsens.mechanisms.compiled.enabled`.
         """
         if use_compiled(compiled):
+            def samples():
+                par = [[c + dp[:, 6 * i + j] for i, c in enumerate(col)] for j, col in
+                       enumerate(zip(*self._chain))]  # La, Lb, D, d: (2, n) each
+                return par2_chain_sum_samples(dp[:, [_P1, 6 + _P1]].T, dp[:, [_P2, 6 + _P2]].T, *par)
+
             nom = [self._chain_position(i, *self._chain[i], q[:, 2 * i], q[:, 2 * i + 1]) for i in (0, 1)]
-            par = [[c + dp[:, 6 * i + j] for i, c in enumerate(col)] for j, col in
-                   enumerate(zip(*self._chain))]  # La, Lb, D, d: (2, n) each
-            out = par2_chain_sum(q, dp[:, [_P1, 6 + _P1]].T, dp[:, [_P2, 6 + _P2]].T, *par,
+            out = par2_chain_sum(q, per_sample(dp, ("par2 chain-sum", self._chain.tobytes()), samples),
                                  [nom[0][0], nom[1][0]], [nom[0][1], nom[1][1]], self.forward(q))
             return out, np.ones(out.shape[1:], dtype=bool)
         x = np.zeros((q.shape[0], dp.shape[0]))
@@ -323,18 +326,12 @@ class PAR2(Mechanism):
         None = when :func:`kinsens.mechanisms.compiled.enabled`.
         """
         c, s = np.cos, np.sin
-        (La1n, Lb1n, D1n, d1n), (La2n, Lb2n, D2n, d2n) = self._chain
-        # per-sample parameters (n,), as in _perturbed_chain
-        La1, Lb1, D1, d1 = La1n + dp[:, 0], Lb1n + dp[:, 1], D1n + dp[:, 2], d1n + dp[:, 3]
-        La2, Lb2, D2, d2 = La2n + dp[:, 6], Lb2n + dp[:, 7], D2n + dp[:, 8], d2n + dp[:, 9]
-        nLa1, nLa2, nD2 = -La1, -La2, -D2
-        Lb1sq = Lb1 * Lb1
-        Lbd = Lb1sq - Lb2 * Lb2
-        e11, e12 = dp[:, 4], dp[:, 10]
         side = self._nominal_side(q)
         if use_compiled(compiled):
-            return par2_closed_loop(q[:, 0], q[:, 2], e11, e12, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq,
-                                    side)
+            samples = per_sample(dp, ("par2 closed-loop", self._chain.tobytes()),
+                                 lambda: par2_closed_loop_samples(*self._closed_loop_samples(dp)))
+            return par2_closed_loop(q[:, 0], q[:, 2], samples, side)
+        e11, e12, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq = self._closed_loop_samples(dp)
         P, n = q.shape[0], dp.shape[0]
         out = np.empty((2, P, n))
         ok = np.empty((P, n), dtype=bool)
@@ -373,6 +370,15 @@ class PAR2(Mechanism):
                 z /= L
                 np.add(k1z, z, out=out[1, ps, cs])
         return out, ok
+
+    def _closed_loop_samples(self, dp):
+        """The per-sample parameters (n,) of the closed loop, as in _perturbed_chain: the offsets of φ11 and φ12,
+        then D1, La1, d1, -La1, -D2, La2, d2, -La2, Lb1² - Lb2² and Lb1²."""
+        (La1n, Lb1n, D1n, d1n), (La2n, Lb2n, D2n, d2n) = self._chain
+        La1, Lb1, D1, d1 = La1n + dp[:, 0], Lb1n + dp[:, 1], D1n + dp[:, 2], d1n + dp[:, 3]
+        La2, Lb2, D2, d2 = La2n + dp[:, 6], Lb2n + dp[:, 7], D2n + dp[:, 8], d2n + dp[:, 9]
+        Lb1sq = Lb1 * Lb1
+        return dp[:, 4], dp[:, 10], D1, La1, d1, -La1, -D2, La2, d2, -La2, Lb1sq - Lb2 * Lb2, Lb1sq
 
     def _nominal_side(self, q):
         """+1/-1: the sign of cross(K2-K1, C-K1) at the nominal pose."""

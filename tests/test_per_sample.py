@@ -1,0 +1,79 @@
+"""per_sample: a mechanism's per-machine preparation kept for read-only sample blocks, and PAR2's use of it."""
+
+import gc
+
+import numpy as np
+import pytest
+
+from kinsens.mechanisms import base, compiled
+from kinsens.mechanisms.par2 import PAR2
+
+
+def _counting():
+    calls = []
+
+    def build():
+        calls.append(1)
+        return (np.arange(4.0),)
+
+    return calls, build
+
+
+def test_read_only_rows_build_once_writable_rows_every_time():
+    rows = np.zeros((5, 3))
+    calls, build = _counting()
+    base.per_sample(rows, "k", build)
+    base.per_sample(rows, "k", build)
+    assert len(calls) == 2  # writable: may have changed under the same identity
+    rows.flags.writeable = False
+    first = base.per_sample(rows, "k", build)
+    assert base.per_sample(rows, "k", build) is first and len(calls) == 3
+    base.per_sample(rows, "other key", build)
+    assert len(calls) == 4
+
+
+def test_kept_preparation_is_dropped_with_its_rows():
+    rows = np.zeros((5, 3))
+    rows.flags.writeable = False
+    base.per_sample(rows, "k", lambda: (np.ones(3),))
+    ident = id(rows)
+    assert ident in base._PER_SAMPLE
+    del rows
+    gc.collect()
+    assert ident not in base._PER_SAMPLE
+
+
+def test_byte_bound_drops_the_oldest_and_never_keeps_an_oversized_block(monkeypatch):
+    monkeypatch.setattr(base, "PER_SAMPLE_MAX_BYTES", 3 * 800)
+    monkeypatch.setattr(base, "_PER_SAMPLE", {})
+    blocks = []
+    for _ in range(4):
+        r = np.zeros((2, 2))
+        r.flags.writeable = False
+        blocks.append(r)
+        base.per_sample(r, "k", lambda: (np.zeros(100),))  # 800 bytes each
+    assert [id(b) for b in blocks[1:]] == list(base._PER_SAMPLE)  # the oldest dropped
+    big = np.zeros((2, 2))
+    big.flags.writeable = False
+    calls, _ = _counting()
+    value = base.per_sample(big, "k", lambda: calls.append(1) or (np.zeros(1000),))
+    assert value[0].shape == (1000,)
+    assert "k" not in base._PER_SAMPLE.get(id(big), (None, {}))[1]  # over the bound alone: not kept
+
+
+@pytest.mark.skipif(not compiled.available(), reason="numba is not installed (the numpy path is used)")
+@pytest.mark.parametrize("model", ["closed-loop", "chain-sum"])
+def test_par2_kept_geometry_gives_the_same_bits_and_follows_the_geometry(model):
+    """A read-only block evaluated twice (kept geometry) and a writable copy (built afresh) give the same bits;
+    a PAR2 of another geometry on the same rows gets its own preparation, not the first machine's."""
+    rng = np.random.default_rng(4)
+    a, b = PAR2(), PAR2(La1=405.0, Lb2=598.0)
+    q = a.inverse(np.array([[0.0, 560.0], [40.0, 520.0]]))
+    dp = rng.normal(scale=0.05, size=(3000, a.n_sources))
+    ro = dp.copy()
+    ro.flags.writeable = False
+    fresh = a.perturbed_position(model, q, dp)[0]
+    assert a.perturbed_position(model, q, ro)[0].tobytes() == fresh.tobytes()
+    assert a.perturbed_position(model, q, ro)[0].tobytes() == fresh.tobytes()  # from the kept preparation
+    qb = b.inverse(np.array([[0.0, 560.0], [40.0, 520.0]]))
+    assert b.perturbed_position(model, qb, ro)[0].tobytes() == b.perturbed_position(model, qb, dp)[0].tobytes()
