@@ -231,6 +231,31 @@ def test_balanced_chunks_multiple_of_workers():
     assert balanced_chunk_poses(105, 57760, 2) == 18  # the flagship: 6 chunks (18 x 5, 15), 3 per worker
 
 
+def test_the_last_round_is_split_in_halves():
+    """split_last_round: the last n_workers chunks still to run in halves, the plan still contiguous and covering
+    every pose once; finished ranges (a resumed run) are kept, one worker's plan is left alone."""
+    from kinsens.montecarlo.checkpoint import plan_chunks
+    from kinsens.montecarlo.driver import balanced_chunk_poses, balanced_chunks, split_last_round
+
+    for P, rows, W in [(105, 16384 * 14, 2), (105, 57760, 2), (105, 57760, 3), (3, 10, 2), (1, 10**9, 4),
+                       (64, 2**14, 8)]:
+        k, size = balanced_chunks(P, rows, W), balanced_chunk_poses(P, rows, W)
+        before = plan_chunks(P, size, {}, k)
+        plan = split_last_round(before, W)
+        assert [c.start for c, _ in plan] == [0] + [c.stop for c, _ in plan[:-1]] and plan[-1][0].stop == P
+        head = len(before) - min(W, len(before))
+        assert plan[:head] == before[:head]
+        last = [c.stop - c.start for c, _ in plan[head:]]
+        assert max(last) <= -(-size // 2) or size == 1
+    assert [c.stop - c.start for c, _ in split_last_round(plan_chunks(105, 18, {}, 6), 2)] == [17, 18, 17, 18,
+                                                                                               8, 9, 9, 9]
+    done = {(96, 105): {"x": 1}}
+    plan = split_last_round(plan_chunks(105, 18, done, None), 2)  # 72-90 and 90-96 are the last to run
+    assert plan[-1] == (slice(96, 105), {"x": 1}) and [c.stop for c, _ in plan] == [18, 36, 54, 72, 81, 90, 93, 96,
+                                                                                     105]
+    assert split_last_round(plan_chunks(105, 18, {}, 6), 1) == plan_chunks(105, 18, {}, 6)
+
+
 def test_the_poses_are_shared_out_in_exactly_the_balanced_number_of_chunks():
     """Where chunks of the bound would be an odd count (105 poses, at most 4 per chunk: 27), the driver's plan has
     a multiple of the workers (28 chunks of 3 or 4 poses), contiguous and covering every pose once."""

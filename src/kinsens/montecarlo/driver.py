@@ -48,7 +48,8 @@ from kinsens.montecarlo.result import (
 )
 from kinsens.seeds import spawn, study_seeds
 
-__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'balanced_chunks', 'run_monte_carlo', 'task_designs']
+__all__ = ['ChunkMerger', 'Progress', 'balanced_chunk_poses', 'balanced_chunks', 'run_monte_carlo', 'split_last_round',
+           'task_designs']
 
 # --------------------------------------------------------------------------- #
 # driver
@@ -157,6 +158,24 @@ def balanced_chunks(n_poses: int, rows: int, n_workers: int, max_floats: int = C
     return max(1, min(n_chunks, n_poses))
 
 
+def split_last_round(plan: list, n_workers: int) -> list:
+    """``plan`` (``(slice, part)`` pairs, ``part`` None for a chunk still to run) with the last ``n_workers`` chunks
+    still to run each split into two halves.
+
+    Equal chunks do not end together: the two vCPUs run at different speeds from one moment to the next, so one
+    worker took the last chunk while the other idled for up to a chunk (at N = 16384 the median idle end was
+    0.25 s of a 2.8 s stage; with the halves 0.02 s). Halves of the last round bound that by half a chunk for
+    ``n_workers`` more tasks. Results do not depend on the chunking (bit-identical)."""
+    if n_workers <= 1:
+        return plan
+    last = set([i for i, (_, part) in enumerate(plan) if part is None][-n_workers:])
+    out = []
+    for i, (c, part) in enumerate(plan):
+        mid = (c.start + c.stop) // 2
+        out += [(slice(c.start, mid), None), (slice(mid, c.stop), None)] if i in last and mid > c.start else [(c, part)]
+    return out
+
+
 def task_designs(methods, tolerances, config, seeds, samples=None):
     """The designs the tasks carry, and their rows: a :class:`Design` (its recipe) unless ``samples`` are arrays.
 
@@ -234,6 +253,8 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
         size = -(-len(q) // n_chunks)  # balanced_chunk_poses: the largest of those chunks
     job = job or f"{model}-{label}"
     plan = plan_chunks(len(q), size, checkpoint.load(job) if checkpoint is not None else {}, n_chunks)
+    if n_chunks is not None:  # the default chunking: the last round in halves (an explicit chunk_poses is kept)
+        plan = split_last_round(plan, n_workers)
     todo = [c for c, part in plan if part is None]
     progress = Progress(len(q), f"{label or model}", config.progress)
     progress.step(sum(c.stop - c.start for c, part in plan if part is not None))
@@ -253,7 +274,9 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     # parallel_config (not Parallel(backend=...)) so that joblib registers its
     # external dask backend; the generator keeps the chunk order
     with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
-        results = Parallel(return_as="generator")(tasks)  # the tasks are dispatched from here on
+        # batch_size 1: every chunk is its own task (joblib's auto-batching would send two chunks shorter than
+        # 0.2 s together, e.g. the halves of the last round)
+        results = Parallel(return_as="generator", batch_size=1)(tasks)  # the tasks are dispatched from here on
         # the parent's own work while the workers compute (about 50 ms: scipy builds a distribution per source)
         contrib, lin_var = linear_contributions(J, tolerances.std)
         for c, part in zip(todo, results):
