@@ -54,6 +54,7 @@ checks its Jacobians against central differences at its
 
 from __future__ import annotations
 
+import weakref
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
@@ -185,8 +186,6 @@ def per_sample(rows: np.ndarray, key, build):
     """
     if rows.flags.writeable:
         return build()
-    import weakref
-
     ident = id(rows)
     entry = _PER_SAMPLE.get(ident)
     if entry is None or entry[0]() is not rows:

@@ -138,11 +138,12 @@ def balanced_chunk_poses(n_poses: int, rows: int, n_workers: int, max_floats: in
 
     ``ceil(n_poses / size)`` chunks of the memory bound are rounded up to a
     multiple of ``n_workers`` and the poses shared out evenly, so every worker
-    gets the same number of (nearly equal) chunks and none idles at the end
-    (105 poses at a bound of 36 poses per chunk, 2 workers: 4 chunks of at most
-    27 poses instead of 36, 36, 33, after which one worker idles; the flagship
-    at the 2^20 bound has 6 chunks of at most 18 poses either way). Results do
-    not depend on the chunking (bit-identical).
+    gets the same number of (nearly equal) chunks (105 poses at a bound of 36
+    poses per chunk, 2 workers: 4 chunks of at most 27 poses instead of 36, 36,
+    33, after which one worker idles; the flagship at the 2^20 bound has 6
+    chunks of at most 18 poses either way); the driver then runs the last round
+    in halves (:func:`split_last_round`). Results do not depend on the chunking
+    (bit-identical).
     """
     return max(1, -(-n_poses // balanced_chunks(n_poses, rows, n_workers, max_floats)))
 
@@ -163,12 +164,13 @@ def split_last_round(plan: list, n_workers: int) -> list:
     still to run each split into two halves.
 
     Equal chunks do not end together: the two vCPUs run at different speeds from one moment to the next, so one
-    worker took the last chunk while the other idled for up to a chunk (at N = 16384 the median idle end was
-    0.25 s of a 2.8 s stage; with the halves 0.02 s). Halves of the last round bound that by half a chunk for
-    ``n_workers`` more tasks. Results do not depend on the chunking (bit-identical)."""
+    worker took the last chunk while the other idled for up to a chunk (N = 16384, 105 poses, n_jobs = 2: a
+    mean idle end of 0.12 s in a ~3 s stage, 0.04 s with the halves; ten interleaved runs). Halves of the last
+    round bound it by half a chunk, for ``n_workers`` more tasks. Results do not depend on the chunking
+    (bit-identical)."""
     if n_workers <= 1:
         return plan
-    last = set([i for i, (_, part) in enumerate(plan) if part is None][-n_workers:])
+    last = set([i for i, (_, part) in enumerate(plan) if part is None][-n_workers:])  # indexes in the plan
     out = []
     for i, (c, part) in enumerate(plan):
         mid = (c.start + c.stop) // 2

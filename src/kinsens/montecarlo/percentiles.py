@@ -9,21 +9,24 @@ value, ~12 % of a flagship chunk).
 
 The compiled path finds the same order statistics by exact selection:
 
-1. the sorted values of a strided sample of the row (:data:`SAMPLE` values)
-   bracket each wanted rank by values ``lo`` and ``hi`` (a margin of
-   :data:`MARGIN` binomial standard deviations of the sample rank);
-2. one pass over the row counts the values below ``lo`` and copies those in
-   ``[lo, hi]``;
-3. if the wanted ranks fall inside the copied window, a partition of the window
-   gives them; otherwise (a bracket missed: rare, never wrong) the row is
-   sorted.
+1. a strided sample of the row (:data:`SAMPLE` values) brackets each wanted
+   rank by two of its values ``lo`` and ``hi`` (a margin of :data:`MARGIN`
+   binomial standard deviations of the sample rank, plus three values);
+2. one branch-free pass over the row per bracket counts the values below
+   ``lo`` and copies those in ``[lo, hi]``;
+3. if the wanted ranks fall inside the copied window, a selection in the
+   window (Hoare's, median-of-three pivot) gives them; otherwise (a bracket
+   missed: rare, never wrong) they are selected in the whole row. Rows of at
+   most :data:`SHORT` values are selected whole.
 
 The order statistics are values of the row, found by comparisons only, so
 they do not depend on the method, the CPU or the sample. The interpolation
 between them is numpy's own arithmetic for ``method="linear"`` (``_lerp``:
 ``a + (b - a) * g``, or ``b - (b - a) * (1 - g)`` where ``g >= 0.5``), and a
 row holding a NaN gives NaN, as numpy's does. ``tests/test_percentiles.py``
-compares both paths with ``np.percentile`` bit for bit.
+compares both paths with ``np.percentile`` bit for bit. One caveat, as between
+any two selection algorithms: ``-0.0`` and ``0.0`` compare equal, so where both
+occur at a wanted rank the sign of a zero result may differ from numpy's.
 
 The numpy path (``compiled=False``, numba absent or ``KINSENS_NO_NUMBA``) is
 ``np.percentile`` itself.
@@ -37,7 +40,7 @@ import numpy as np
 
 __all__ = ["percentile_rows"]
 
-#: values in a row's strided sample (sorted to bracket the wanted ranks)
+#: values in a row's strided sample (its order statistics bracket the wanted ranks)
 SAMPLE = 1024
 #: half-width of a bracket in binomial standard deviations of the sample rank, plus a few values
 MARGIN = 4.0
@@ -240,7 +243,7 @@ def percentile_rows(a, q, *, compiled=None):
     f = ranks / max(n - 1, 1)
     half = MARGIN * np.sqrt(SAMPLE * f * (1 - f)) / SAMPLE + 3.0 / SAMPLE  # fraction of the sample
     rows = a.reshape(-1, n)
-    vals = np.empty((rows.shape[0], len(ranks)))
+    vals = np.zeros((rows.shape[0], len(ranks)))  # a row with a NaN keeps its zeros (no spurious warning)
     nan = np.zeros(rows.shape[0], dtype=np.bool_)
     kernel(rows, ranks, f - half, f + half, vals, nan)
     where = {int(k): j for j, k in enumerate(ranks)}
