@@ -606,3 +606,32 @@ def test_direction_statistics_equal_the_nan_functions_bit_for_bit(par2):
     assert res["dir_std"].tobytes() == np.nanstd(ep, axis=2, ddof=1).T.tobytes()
     assert res["dir_pct"].tobytes() == np.nanpercentile(ep, CAPABILITY_PERCENTILES, axis=2).transpose(2, 1, 0).tobytes()
     assert res["p95"].tobytes() == np.percentile(np.sqrt(np.einsum("kpn,kpn->pn", ep, ep)), 95, axis=1).tobytes()
+
+
+def test_threading_backend_from_a_fresh_process():
+    """The threading backend in a fresh process: the first chunks, two threads at once, build every compiled
+    kernel (PAR2's, the percentiles', Morris') once and give the sequential run's numbers."""
+    import subprocess
+    import sys
+
+    code = """
+import numpy as np
+from kinsens.mechanisms.par2 import PAR2
+from kinsens.montecarlo import MCConfig, run_monte_carlo
+from kinsens.study.tolerances import tolerance_set
+from kinsens.study.workspace import rectangle
+m = PAR2()
+ws = rectangle(m, (-50, 50), (500, 600), (4, 3))
+tol = tolerance_set(m.sources, linear=0.05, angular=0.05)
+out = []
+for backend, n_jobs in (("threading", 2), ("sequential", 1)):
+    for model in ("closed-loop", "chain-sum"):
+        cfg = MCConfig(samples=1024, bootstrap=20, n_jobs=n_jobs, backend=backend, chunk_poses=1, convergence=False)
+        r = run_monte_carlo(m, model, ws.q, tol, ["sobol", "morris"], cfg, 3, labels=ws.labels, points=ws.points)
+        out.append({k: np.asarray(v) for k, v in r.per_pose.items() if not isinstance(v, dict)})
+for a, b in zip(out[:2], out[2:]):
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+print("ok")
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-3000:]

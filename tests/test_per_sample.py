@@ -77,3 +77,50 @@ def test_par2_kept_geometry_gives_the_same_bits_and_follows_the_geometry(model):
     assert a.perturbed_position(model, q, ro)[0].tobytes() == fresh.tobytes()  # from the kept preparation
     qb = b.inverse(np.array([[0.0, 560.0], [40.0, 520.0]]))
     assert b.perturbed_position(model, qb, ro)[0].tobytes() == b.perturbed_position(model, qb, dp)[0].tobytes()
+
+
+def test_an_old_block_gets_a_new_key_and_the_least_recently_used_go(monkeypatch):
+    """A block used again is the most recent: a new preparation for it evicts the blocks used least recently,
+    not itself; a preparation that shares memory with its rows is not kept (it would keep them alive)."""
+    monkeypatch.setattr(base, "PER_SAMPLE_MAX_BYTES", 3 * 800)
+    monkeypatch.setattr(base, "_PER_SAMPLE", {})
+    blocks = []
+    for _ in range(3):
+        r = np.zeros((2, 2))
+        r.flags.writeable = False
+        blocks.append(r)
+        base.per_sample(r, "a", lambda: (np.zeros(100),))
+    base.per_sample(blocks[0], "b", lambda: (np.zeros(100),))  # 4 x 800 bytes: the least recently used goes
+    assert list(base._PER_SAMPLE) == [id(blocks[2]), id(blocks[0])]
+    assert set(base._PER_SAMPLE[id(blocks[0])][1]) == {"a", "b"}
+    rows = np.zeros((4, 3))
+    rows.flags.writeable = False
+    base.per_sample(rows, "view", lambda: (rows[:, 0],))
+    assert id(rows) not in base._PER_SAMPLE
+
+
+def test_threads_share_the_kept_preparations(monkeypatch):
+    """Several threads at once (the threading and dask backends): no error, and every value is its rows' own."""
+    import threading
+
+    monkeypatch.setattr(base, "PER_SAMPLE_MAX_BYTES", 20 * 80)
+    monkeypatch.setattr(base, "_PER_SAMPLE", {})
+    errors = []
+
+    def work(seed):
+        rng = np.random.default_rng(seed)
+        try:
+            for _ in range(3000):
+                r = rng.normal(size=(2, 5))
+                r.flags.writeable = False
+                got = base.per_sample(r, "sum", lambda r=r: (r.sum(axis=0) + np.zeros(5),))
+                assert np.array_equal(got[0], r.sum(axis=0))
+        except BaseException as exc:  # noqa: BLE001 - collected for the assertion below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors[:1]

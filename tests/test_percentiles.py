@@ -110,3 +110,47 @@ def test_bad_percentiles_refused():
     for compiled_path in ([True] if compiled.available() else []) + [False]:
         with pytest.raises(ValueError, match=r"range \[0, 100\]"):
             percentile_rows(a, 101, compiled=compiled_path)
+
+
+def test_other_dtypes_shapes_and_read_only_rows_take_numpys_path():
+    """numpy divides q by 100 in q's own dtype, keeps q's shape and takes read-only rows: those cases are
+    np.percentile's own result, whatever the path."""
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=(3, 5000))
+    ro = a.copy()
+    ro.flags.writeable = False
+    cases = [(a, np.float32(99.865)), (a, np.array([95.0, 50.0], dtype=np.float32)), (a, np.float16(95)),
+             (a, np.array([[5.0, 50.0], [95.0, 99.0]])), (ro, 95), (a.astype(np.float32), 95), (np.arange(5000), 50)]
+    for x, q in cases:
+        want = np.percentile(x, q, axis=-1)
+        got = percentile_rows(x, q)
+        assert got.shape == want.shape and got.dtype == want.dtype
+        assert np.array_equal(got, want)
+
+
+@needs_numba
+def test_the_kernel_is_built_once_from_several_threads():
+    """The first calls from several threads at once (the threading backend, a dask worker's threads) build the
+    kernel once; a second build after cache_clear finds its helpers compiled and does not fail."""
+    import threading
+
+    pr._build.cache_clear()
+    a = np.random.default_rng(2).normal(size=(2, 4000))
+    want = np.percentile(a, 95, axis=-1)
+    out, errors = [], []
+
+    def call():
+        try:
+            out.append(percentile_rows(a, 95, compiled=True))
+        except BaseException as exc:  # noqa: BLE001 - collected for the assertion below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=call) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors[:1]
+    assert all(np.array_equal(o, want) for o in out) and len(out) == 4
+    pr._build.cache_clear()
+    assert np.array_equal(percentile_rows(a, 95, compiled=True), want)

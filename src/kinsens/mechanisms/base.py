@@ -54,6 +54,7 @@ checks its Jacobians against central differences at its
 
 from __future__ import annotations
 
+import threading
 import weakref
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -166,44 +167,65 @@ def rotation_error(R_pert: np.ndarray, R_nom: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(shape + (3,))
 
 
-#: per-sample preparations of read-only sample blocks: {id(rows): (weakref to rows, {key: (value, bytes)})}
+#: per-sample preparations of read-only sample blocks, least recently used first:
+#: {id(rows): (weakref to rows, {key: (value, bytes)})}
 _PER_SAMPLE: dict = {}
-#: at most this many bytes of preparations are kept per process (the oldest blocks are dropped first)
+#: at most this many bytes of preparations are kept per process (the least recently used blocks are dropped first)
 PER_SAMPLE_MAX_BYTES = 128 * 2**20
+_PER_SAMPLE_LOCK = threading.RLock()  # re-entrant: a weakref callback may run inside the locked section
+
+
+def _forget(ident: int) -> None:
+    with _PER_SAMPLE_LOCK:
+        _PER_SAMPLE.pop(ident, None)
 
 
 def per_sample(rows: np.ndarray, key, build):
-    """``build()``, a tuple of arrays that depends only on the sample rows ``rows`` and on ``key`` (hashable: the
-    model and the nominal geometry), kept while ``rows`` lives if ``rows`` is read-only.
+    """``build()``, a tuple of new arrays that depends only on the sample rows ``rows`` and on ``key`` (hashable:
+    the model and the nominal geometry), kept while ``rows`` lives if ``rows`` is read-only.
 
     A Saltelli design's assembled blocks are read-only and kept by the process
     (:meth:`kinsens.montecarlo.designs.SaltelliRows.blocks`): every chunk task
     of the process evaluates the same row objects at other poses, so a
     mechanism's per-machine geometry (perturbed parameters, cos/sin of the
     offsets, contiguous copies) is built once per block instead of once per
-    chunk. A writable array may change under the same identity: it is built
-    afresh. The values are the same either way (the same operations on the same rows).
+    chunk. The values are the same either way (the same operations on the same rows).
+
+    The contract: a read-only ``rows`` does not change while it lives (kinsens'
+    blocks own their memory privately). A writable array, which may change under
+    the same identity, is built afresh; so is a value that shares memory with
+    ``rows`` (it would keep ``rows`` alive) or that is over the byte bound by
+    itself. Safe to call from several threads (the threading and dask
+    backends): two threads may both build a missing value, never return a wrong one.
     """
     if rows.flags.writeable:
         return build()
     ident = id(rows)
-    entry = _PER_SAMPLE.get(ident)
-    if entry is None or entry[0]() is not rows:
-        entry = (weakref.ref(rows, lambda _, ident=ident: _PER_SAMPLE.pop(ident, None)), {})
-        _PER_SAMPLE[ident] = entry
-    kept = entry[1]
-    if key in kept:
-        return kept[key][0]
+    with _PER_SAMPLE_LOCK:
+        entry = _PER_SAMPLE.get(ident)
+        if entry is not None and entry[0]() is rows:
+            _PER_SAMPLE[ident] = _PER_SAMPLE.pop(ident)  # the most recently used
+            if key in entry[1]:
+                return entry[1][key][0]
     value = build()
     size = sum(a.nbytes for a in value)
-    kept[key] = (value, size)
-    total = sum(b for _, k in _PER_SAMPLE.values() for _, b in k.values())
-    for other in list(_PER_SAMPLE):  # the oldest blocks first, never the one just built
-        if total <= PER_SAMPLE_MAX_BYTES or other == ident:
-            break
-        total -= sum(b for _, b in _PER_SAMPLE.pop(other)[1].values())
-    if total > PER_SAMPLE_MAX_BYTES:  # this block alone is over the bound: not kept
-        del kept[key]
+    if size > PER_SAMPLE_MAX_BYTES or any(np.may_share_memory(a, rows) for a in value):
+        return value
+    with _PER_SAMPLE_LOCK:
+        entry = _PER_SAMPLE.get(ident)
+        if entry is None or entry[0]() is not rows:
+            entry = (weakref.ref(rows, lambda _, ident=ident: _forget(ident)), {})
+        _PER_SAMPLE.pop(ident, None)
+        _PER_SAMPLE[ident] = entry  # the most recently used
+        entry[1][key] = (value, size)
+        total = sum(b for _, kept in _PER_SAMPLE.values() for _, b in kept.values())
+        for other in list(_PER_SAMPLE):  # the least recently used blocks first, never this one
+            if total <= PER_SAMPLE_MAX_BYTES:
+                break
+            if other != ident:
+                total -= sum(b for _, b in _PER_SAMPLE.pop(other)[1].values())
+        while total > PER_SAMPLE_MAX_BYTES and len(entry[1]) > 1:  # this block's other preparations, oldest first
+            total -= entry[1].pop(next(k for k in entry[1] if k != key))[1]
     return value
 
 

@@ -39,8 +39,10 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import functools
 import math
 import os
+import threading
 from functools import cache
 
 import numpy as np
@@ -106,7 +108,8 @@ def jit(fn, signature=None):
     """``numba.njit(cache=True, fastmath=False)``, falling back to an uncached ``njit``.
 
     ``signature`` (a numba signature string, optional) compiles one specialisation now instead of one per
-    argument layout on first use (``float64[:, :]`` takes C-contiguous and strided arrays alike).
+    argument layout on first use (``float64[:, :]`` takes C-contiguous and strided writable arrays alike; a
+    read-only array is another type).
 
     numba raises at decoration time when no cache location is writable (the
     package directory read-only and no user-wide cache directory): the
@@ -119,6 +122,35 @@ def jit(fn, signature=None):
         return numba.njit(*args, cache=True, **_OPTIONS)(fn)
     except RuntimeError:
         return numba.njit(*args, cache=False, **_OPTIONS)(fn)
+
+
+_BUILD_LOCK = threading.RLock()
+
+
+def once(builder):
+    """``functools.cache`` for a zero-argument kernel builder, but built once under a lock: two threads that need
+    a kernel at the same moment (the threading backend, a dask worker's threads) compile or load it once, and a
+    builder that raised is run again on the next call (``.cache_clear()`` forgets the kernel)."""
+    built = []
+
+    @functools.wraps(builder)
+    def get():
+        if not built:
+            with _BUILD_LOCK:
+                if not built:
+                    built.append(builder())
+        return built[0]
+
+    get.cache_clear = built.clear
+    return get
+
+
+def jit_in(namespace: dict, names) -> None:
+    """Compile the helper functions ``names`` of a module's ``namespace`` in place, where a kernel's compilation
+    finds them; a helper already compiled is left as it is (numba refuses to compile a dispatcher again)."""
+    for name in names:
+        if not hasattr(namespace[name], "py_func"):
+            namespace[name] = jit(namespace[name])
 
 
 # --------------------------------------------------------------------------- #
@@ -153,7 +185,7 @@ def _par2_kernel(cq1, sq1, cq2, sq2, ce1, se1, ce2, se2, D1, La1, d1, nLa1, nD2,
             out[1, p, j] = k1z + (a * ez + h * ex) / L
 
 
-@cache
+@once
 def _par2():
     return jit(_par2_kernel)
 
@@ -215,7 +247,7 @@ def _par2_sum_kernel(c1, s1, c2, s2, ce1, se1, ce2, se2, La, Lb, D, d, x0, z0, c
             out[1, p, j] = z + c0z[p]
 
 
-@cache
+@once
 def _par2_sum():
     return jit(_par2_sum_kernel)
 
@@ -499,11 +531,10 @@ def _hexapod_kernel(R, Pp, Ab, Ln, dl, o, J0inv, det0, tool, ftol, chord_iter, n
             out[5, p, j] = v2 * f
 
 
-@cache
+@once
 def _hexapod():
     # the helpers are compiled first and bound in this module's globals, where the kernel's compilation finds them
-    for f in (_hx_residual, _hx_retract, _lu_solve, _rnorm, _norm2):
-        globals()[f.__name__] = jit(f)
+    jit_in(globals(), ("_hx_residual", "_hx_retract", "_lu_solve", "_rnorm", "_norm2"))
     return jit(_hexapod_kernel)
 
 

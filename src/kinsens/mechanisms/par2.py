@@ -325,12 +325,12 @@ class PAR2(Mechanism):
         operations per element; only its sin/cos may differ in the last bit);
         None = when :func:`kinsens.mechanisms.compiled.enabled`.
         """
-        c, s = np.cos, np.sin
         side = self._nominal_side(q)
         if use_compiled(compiled):
             samples = per_sample(dp, ("par2 closed-loop", self._chain.tobytes()),
                                  lambda: par2_closed_loop_samples(*self._closed_loop_samples(dp)))
             return par2_closed_loop(q[:, 0], q[:, 2], samples, side)
+        c, s = np.cos, np.sin
         e11, e12, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq = self._closed_loop_samples(dp)
         P, n = q.shape[0], dp.shape[0]
         out = np.empty((2, P, n))

@@ -9,9 +9,10 @@ value, ~12 % of a flagship chunk).
 
 The compiled path finds the same order statistics by exact selection:
 
-1. a strided sample of the row (:data:`SAMPLE` values) brackets each wanted
-   rank by two of its values ``lo`` and ``hi`` (a margin of :data:`MARGIN`
-   binomial standard deviations of the sample rank, plus three values);
+1. a strided sample of the row (:data:`SAMPLE` to ``2 SAMPLE - 1`` values)
+   brackets each wanted rank by two of its values ``lo`` and ``hi`` (a margin
+   of :data:`MARGIN` binomial standard deviations of the sample rank, plus
+   three values);
 2. one branch-free pass over the row per bracket counts the values below
    ``lo`` and copies those in ``[lo, hi]``;
 3. if the wanted ranks fall inside the copied window, a selection in the
@@ -24,9 +25,12 @@ they do not depend on the method, the CPU or the sample. The interpolation
 between them is numpy's own arithmetic for ``method="linear"`` (``_lerp``:
 ``a + (b - a) * g``, or ``b - (b - a) * (1 - g)`` where ``g >= 0.5``), and a
 row holding a NaN gives NaN, as numpy's does. ``tests/test_percentiles.py``
-compares both paths with ``np.percentile`` bit for bit. One caveat, as between
-any two selection algorithms: ``-0.0`` and ``0.0`` compare equal, so where both
-occur at a wanted rank the sign of a zero result may differ from numpy's.
+compares both paths with ``np.percentile`` bit for bit. Two caveats: ``-0.0``
+and ``0.0`` compare equal, so where both occur at a wanted rank the sign of a
+zero result may differ from numpy's (as between any two selection algorithms);
+and a row holding a NaN gives ``+nan`` where numpy gives one of the row's NaNs
+(a ``-nan`` row: ``-nan``). Other dtypes of the rows or of ``q``, read-only
+rows and ``q`` of two or more dimensions take numpy's path.
 
 The numpy path (``compiled=False``, numba absent or ``KINSENS_NO_NUMBA``) is
 ``np.percentile`` itself.
@@ -34,17 +38,17 @@ The numpy path (``compiled=False``, numba absent or ``KINSENS_NO_NUMBA``) is
 
 from __future__ import annotations
 
-from functools import cache
-
 import numpy as np
+
+from kinsens.mechanisms.compiled import available, jit, jit_in, once, use_compiled
 
 __all__ = ["percentile_rows"]
 
-#: values in a row's strided sample (its order statistics bracket the wanted ranks)
+#: values in a row's strided sample, at least (its order statistics bracket the wanted ranks)
 SAMPLE = 1024
 #: half-width of a bracket in binomial standard deviations of the sample rank, plus a few values
 MARGIN = 4.0
-#: rows no longer than this are sorted whole
+#: rows no longer than this are selected whole (no sample)
 SHORT = 2 * SAMPLE
 
 
@@ -183,17 +187,15 @@ def _select(a, ranks, lo_frac, hi_frac, out, nan):
 _SIGNATURE = "void(float64[:, :], int64[:], float64[:], float64[:], float64[:, :], boolean[:])"
 
 
-@cache
-def _kernel():
-    """The compiled :func:`_select` (numba, cached), or None without numba."""
-    from kinsens.mechanisms.compiled import available, jit
-
-    if not available():
-        return None
-    g = globals()
-    for f in (_nth, _ranks_of):  # the helpers the kernel calls, compiled into it
-        g[f.__name__] = jit(f)
+@once
+def _build():
+    jit_in(globals(), ("_nth", "_ranks_of"))  # the helpers the kernel calls, compiled into it
     return jit(_select, _SIGNATURE)
+
+
+def _kernel():
+    """The compiled :func:`_select` (numba, cached; built once, thread-safe), or None without numba."""
+    return _build() if available() else None
 
 
 def _layout(n: int, q):
@@ -220,18 +222,21 @@ def _lerp(a, b, t):
 
 
 def percentile_rows(a, q, *, compiled=None):
-    """``np.percentile(a, q, axis=-1)`` of a float64 array (bit for bit; see the module docstring).
+    """``np.percentile(a, q, axis=-1)`` (bit for bit, with the module docstring's caveats).
 
     ``q``: a percentile or a sequence of them, in [0, 100]. The result has
     ``np.percentile``'s shape: ``a.shape[:-1]`` for a scalar ``q``, else
     ``(len(q),) + a.shape[:-1]``. ``compiled``: None (auto:
     :func:`kinsens.mechanisms.compiled.enabled`), True or False (numpy).
     """
-    from kinsens.mechanisms.compiled import use_compiled
-
     a = np.asarray(a)
-    scalar = np.ndim(q) == 0
-    if a.dtype != np.float64 or a.ndim == 0 or a.shape[-1] == 0 or a.size == 0 or not use_compiled(compiled):
+    qa = np.asarray(q)
+    scalar = qa.ndim == 0
+    if (a.dtype != np.float64 or a.ndim == 0 or a.size == 0 or not a.flags.writeable or qa.ndim > 1
+            or qa.dtype.kind not in "iuf" or (qa.dtype.kind == "f" and qa.dtype != np.float64)
+            or not use_compiled(compiled)):
+        # numpy's: other dtypes (numpy divides q by 100 in q's own dtype), q of two or more dimensions, read-only
+        # rows (the kernel's signature takes writable ones)
         return np.percentile(a, q, axis=-1)
     qs = np.asarray(q, dtype=float).ravel()
     if not ((qs >= 0) & (qs <= 100)).all():
