@@ -9,6 +9,19 @@ from kinsens.mechanisms import base, compiled
 from kinsens.mechanisms.par2 import PAR2
 
 
+def _read_only(a):
+    a.flags.writeable = False
+    return a
+
+
+def _kept_blocks(n, key):
+    """``n`` read-only blocks, each given one 800-byte preparation under ``key``, oldest first."""
+    blocks = [_read_only(np.zeros((2, 2))) for _ in range(n)]
+    for r in blocks:
+        base.per_sample(r, key, lambda: (np.zeros(100),))
+    return blocks
+
+
 def _counting():
     calls = []
 
@@ -33,8 +46,7 @@ def test_read_only_rows_build_once_writable_rows_every_time():
 
 
 def test_kept_preparation_is_dropped_with_its_rows():
-    rows = np.zeros((5, 3))
-    rows.flags.writeable = False
+    rows = _read_only(np.zeros((5, 3)))
     base.per_sample(rows, "k", lambda: (np.ones(3),))
     ident = id(rows)
     assert ident in base._PER_SAMPLE
@@ -46,17 +58,10 @@ def test_kept_preparation_is_dropped_with_its_rows():
 def test_byte_bound_drops_the_oldest_and_never_keeps_an_oversized_block(monkeypatch):
     monkeypatch.setattr(base, "PER_SAMPLE_MAX_BYTES", 3 * 800)
     monkeypatch.setattr(base, "_PER_SAMPLE", {})
-    blocks = []
-    for _ in range(4):
-        r = np.zeros((2, 2))
-        r.flags.writeable = False
-        blocks.append(r)
-        base.per_sample(r, "k", lambda: (np.zeros(100),))  # 800 bytes each
+    blocks = _kept_blocks(4, "k")
     assert [id(b) for b in blocks[1:]] == list(base._PER_SAMPLE)  # the oldest dropped
-    big = np.zeros((2, 2))
-    big.flags.writeable = False
-    calls, _ = _counting()
-    value = base.per_sample(big, "k", lambda: calls.append(1) or (np.zeros(1000),))
+    big = _read_only(np.zeros((2, 2)))
+    value = base.per_sample(big, "k", lambda: (np.zeros(1000),))
     assert value[0].shape == (1000,)
     assert "k" not in base._PER_SAMPLE.get(id(big), (None, {}))[1]  # over the bound alone: not kept
 
@@ -70,8 +75,7 @@ def test_par2_kept_geometry_gives_the_same_bits_and_follows_the_geometry(model):
     a, b = PAR2(), PAR2(La1=405.0, Lb2=598.0)
     q = a.inverse(np.array([[0.0, 560.0], [40.0, 520.0]]))
     dp = rng.normal(scale=0.05, size=(3000, a.n_sources))
-    ro = dp.copy()
-    ro.flags.writeable = False
+    ro = _read_only(dp.copy())
     fresh = a.perturbed_position(model, q, dp)[0]
     assert a.perturbed_position(model, q, ro)[0].tobytes() == fresh.tobytes()
     assert a.perturbed_position(model, q, ro)[0].tobytes() == fresh.tobytes()  # from the kept preparation
@@ -84,17 +88,11 @@ def test_an_old_block_gets_a_new_key_and_the_least_recently_used_go(monkeypatch)
     not itself; a preparation that shares memory with its rows is not kept (it would keep them alive)."""
     monkeypatch.setattr(base, "PER_SAMPLE_MAX_BYTES", 3 * 800)
     monkeypatch.setattr(base, "_PER_SAMPLE", {})
-    blocks = []
-    for _ in range(3):
-        r = np.zeros((2, 2))
-        r.flags.writeable = False
-        blocks.append(r)
-        base.per_sample(r, "a", lambda: (np.zeros(100),))
+    blocks = _kept_blocks(3, "a")
     base.per_sample(blocks[0], "b", lambda: (np.zeros(100),))  # 4 x 800 bytes: the least recently used goes
     assert list(base._PER_SAMPLE) == [id(blocks[2]), id(blocks[0])]
     assert set(base._PER_SAMPLE[id(blocks[0])][1]) == {"a", "b"}
-    rows = np.zeros((4, 3))
-    rows.flags.writeable = False
+    rows = _read_only(np.zeros((4, 3)))
     base.per_sample(rows, "view", lambda: (rows[:, 0],))
     assert id(rows) not in base._PER_SAMPLE
 
@@ -111,8 +109,7 @@ def test_threads_share_the_kept_preparations(monkeypatch):
         rng = np.random.default_rng(seed)
         try:
             for _ in range(3000):
-                r = rng.normal(size=(2, 5))
-                r.flags.writeable = False
+                r = _read_only(rng.normal(size=(2, 5)))
                 got = base.per_sample(r, "sum", lambda r=r: (r.sum(axis=0) + np.zeros(5),))
                 assert np.array_equal(got[0], r.sum(axis=0))
         except BaseException as exc:  # noqa: BLE001 - collected for the assertion below

@@ -548,14 +548,12 @@ def _entropy_words(seeds):
 @functools.lru_cache(maxsize=1)
 def _jitted():
     """The numba dispatchers ``(draws, conf)`` of :func:`_draws_kernel` and :func:`_conf_kernel` (compiled on first use)."""
-    from kinsens.mechanisms.compiled import jit
+    from kinsens.mechanisms.compiled import jit, jit_in
 
     g = globals()
     if not hasattr(g["_umulhi"], "_defn"):
         g["_umulhi"] = _umulhi_intrinsic()
-    for name in _HELPERS:
-        if not hasattr(g[name], "py_func"):
-            g[name] = jit(g[name])
+    jit_in(g, _HELPERS)
     return jit(_draws_kernel), jit(_conf_kernel)
 
 

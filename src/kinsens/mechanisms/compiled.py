@@ -39,11 +39,10 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import functools
 import math
 import os
 import threading
-from functools import cache
+from functools import cache, wraps
 
 import numpy as np
 
@@ -133,7 +132,7 @@ def once(builder):
     builder that raised is run again on the next call (``.cache_clear()`` forgets the kernel)."""
     built = []
 
-    @functools.wraps(builder)
+    @wraps(builder)
     def get():
         if not built:
             with _BUILD_LOCK:
@@ -193,9 +192,14 @@ def _par2():
 def par2_closed_loop_samples(e1, e2, D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq) -> tuple:
     """The per-sample inputs of :func:`par2_closed_loop` (arguments as prepared by ``PAR2._closed_loop_samples``):
     cos/sin of the encoder offsets and contiguous float64 copies of the per-sample geometry (n,)."""
+    return _offset_trig_and(e1, e2, (D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq))
+
+
+def _offset_trig_and(e1, e2, rest) -> tuple:
+    """cos e1, sin e1, cos e2, sin e2 of the contiguous offsets, then contiguous float64 copies of ``rest``: the
+    per-sample inputs of both PAR2 kernels."""
     e1, e2 = (np.ascontiguousarray(a, dtype=float) for a in (e1, e2))
-    return (np.cos(e1), np.sin(e1), np.cos(e2), np.sin(e2),
-            *(np.ascontiguousarray(a, dtype=float) for a in (D1, La1, d1, nLa1, nD2, La2, d2, nLa2, Lbd, Lb1sq)))
+    return (np.cos(e1), np.sin(e1), np.cos(e2), np.sin(e2), *(np.ascontiguousarray(a, dtype=float) for a in rest))
 
 
 def par2_closed_loop(q1, q2, samples, side):
@@ -255,9 +259,7 @@ def _par2_sum():
 def par2_chain_sum_samples(e1, e2, La, Lb, D, d) -> tuple:
     """The per-sample inputs of :func:`par2_chain_sum`: cos/sin of the offsets ``e1, e2`` (2, n) of φ1i and φ2i and
     contiguous (2, n) float64 copies of the perturbed lengths ``La, Lb, D, d`` per chain."""
-    e1, e2 = (np.ascontiguousarray(a, dtype=float) for a in (e1, e2))
-    return (np.cos(e1), np.sin(e1), np.cos(e2), np.sin(e2),
-            *(np.ascontiguousarray(a, dtype=float) for a in (La, Lb, D, d)))
+    return _offset_trig_and(e1, e2, (La, Lb, D, d))
 
 
 def par2_chain_sum(q, samples, x0, z0, c0):
