@@ -296,6 +296,42 @@ def test_estimate_counts_and_memory_terms():
     assert big.peak_bytes > 10 * est.peak_bytes
 
 
+def test_estimate_counts_the_figures_and_the_kept_preparations(monkeypatch):
+    """The figure stage adds matplotlib and a figure in this process, and a forked process' own pages per
+    other drawing process; --no-figures none of it. With numba, every kernel process keeps PAR2's
+    preparations of the assembled Saltelli design (kept_floats per row and model)."""
+    from kinsens import resources
+    from kinsens.mechanisms import compiled
+    from kinsens.study.spec import load_study
+
+    spec = load_study(ROOT / "studies" / "par2_paper.toml")
+    monkeypatch.setattr(resources, "cpu_count", lambda: 2)
+    monkeypatch.setattr(resources, "fork_available", lambda: True)
+    for n_jobs, forks in ((1, 0), (2, 1)):
+        with_figs = resources.estimate(spec, measure=False, n_jobs=n_jobs, backend="loky")
+        without = resources.estimate(spec, measure=False, n_jobs=n_jobs, backend="loky", figures=False)
+        fig = resources._FIGURE_BYTES + forks * resources._FORK_BYTES
+        assert with_figs.parts["figures"][0] == fig and "figures" not in without.parts
+        # after the Monte-Carlo, on top of it (its chunks outweigh the precision design, which comes before it)
+        assert with_figs.peak_bytes == pytest.approx(without.peak_bytes + 1.15 * fig, abs=1)
+        assert "--no-figures" not in without.drivers() + with_figs.drivers()  # not a study key
+    monkeypatch.setattr(compiled, "expected", lambda: True)
+    est = resources.estimate(spec, measure=False, n_jobs=2, backend="loky")
+    rows = 4096 * 14  # the Saltelli rows per pose, N (D + 2)
+    assert est.parts["kept preparations"][0] == 2 * 8 * rows * (14 + 16)
+    assert est.parts["processes"][0] == 2 * (resources._WORKER_BYTES + resources._NUMBA_BYTES) + \
+        resources._LOKY_BYTES
+    one = resources.estimate(spec, measure=False, n_jobs=1, backend="loky")  # the kernels run in this process
+    monkeypatch.setattr(compiled, "expected", lambda: False)
+    est = resources.estimate(spec, measure=False, n_jobs=2, backend="loky")
+    assert "kept preparations" not in est.parts
+    assert est.parts["processes"][0] == 2 * resources._WORKER_BYTES + resources._LOKY_BYTES
+    one_numpy = resources.estimate(spec, measure=False, n_jobs=1, backend="loky")
+    assert "processes" not in one.parts and "processes" not in one_numpy.parts
+    assert one.peak_bytes - one_numpy.peak_bytes == pytest.approx(
+        1.15 * (resources._NUMBA_BYTES + 8 * rows * (14 + 16)), abs=1)
+
+
 def test_parse_size():
     from kinsens.resources import parse_size
 

@@ -121,3 +121,23 @@ def test_threads_share_the_kept_preparations(monkeypatch):
     for t in threads:
         t.join()
     assert not errors, errors[:1]
+
+
+@pytest.mark.skipif(not compiled.available(), reason="numba is not installed (the numpy path is used)")
+@pytest.mark.parametrize("model", ["closed-loop", "chain-sum"])
+def test_par2_kept_floats_is_what_the_kernel_keeps(model, monkeypatch):
+    """The memory estimate's floats per row (PAR2.kept_floats) are the bytes the kernel keeps for a block."""
+    monkeypatch.setattr(base, "_PER_SAMPLE", {})
+    m = PAR2()
+    n = 1000
+    rows = _read_only(np.random.default_rng(5).normal(scale=0.05, size=(n, m.n_sources)))
+    m.perturbed_position(model, m.inverse(np.array([[0.0, 560.0]])), rows)
+    (_, kept), = base._PER_SAMPLE.values()
+    (_, nbytes), = kept.values()
+    assert nbytes == 8 * n * m.kept_floats(model)
+
+
+def test_expected_says_what_enabled_says_without_importing_numba(monkeypatch):
+    for flag in ("", "0", "1", "yes"):
+        monkeypatch.setenv("KINSENS_NO_NUMBA", flag)
+        assert compiled.expected() == compiled.enabled()

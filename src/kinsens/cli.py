@@ -155,7 +155,7 @@ def _cmd_run(args) -> int:
         mech = spec.build_mechanism()
         # the measured FK rate (for the wall-time estimate) only where it is printed: it costs ~1 s
         est = estimate(spec, mech, samples=args.samples, quick=args.quick, n_jobs=n_jobs, backend=backend,
-                       measure=args.dry_run)
+                       measure=args.dry_run, figures=not args.no_figures)
         if args.dry_run:
             print(est.text())
         check_memory(est, limit, spec.path, source=source)

@@ -72,7 +72,22 @@ _MORRIS_S = (2e-6, 1e-9)    # a + b T R D, per pose and output
 _EFAST_S = (0.04, 1.7e-6)   # a + b N R, per point and output
 _DELTA_S = (0.05, 7e-6)     # a + b N R, per point (all outputs)
 _REPORT_BYTES = 8 * 2**20   # tables, figures and the HTML report of a committed study: a few MB
-_PROCESS_BYTES = 140 * 2**20  # resident size of a Python process with numpy, scipy, pandas and SALib loaded
+#: resident sizes measured on the reference machine (2026-12-25, RSS): the parent process with numpy, scipy.stats,
+#: pandas, SALib and kinsens (130 MiB); a loky worker with numpy, joblib and kinsens' kernel modules (37 MiB warm,
+#: no scipy.stats, pandas or SALib); numba, llvmlite and the loaded kernels in a process that runs them (+123 MiB,
+#: in every worker, and in the parent when it runs the Monte-Carlo itself); loky's manager and resource tracker
+#: (38 + 12 MiB); matplotlib and one figure being drawn (2x canvas, its RGB and palette copies) in a drawing
+#: process (+67 MiB: the flagship at n_jobs = 1, 388 MiB without figures, 455 MiB with)
+_PROCESS_BYTES = 135 * 2**20
+_WORKER_BYTES = 45 * 2**20
+_NUMBA_BYTES = 125 * 2**20
+_LOKY_BYTES = 50 * 2**20
+_FIGURE_BYTES = 70 * 2**20
+#: the pages of a forked figure process of the flagship (n_jobs = 2) that are its own: 2 PSS - RSS = 2 x 232 - 294 MiB
+_FORK_BYTES = 170 * 2**20
+#: at most this many processes draw a study's figures (:func:`kinsens.report.figures.render_figures`): beyond it
+#: the dearest figure sets the time, and every forked process adds its own matplotlib objects to the memory
+MAX_FIGURE_PROCESSES = 8
 #: measured cost of the kernel per FK evaluation relative to the bare FK (norms, linearisation, percentiles,
 #: the Sobol estimator), of the precision design, and of the bootstrap products relative to a cached gemm
 _KERNEL_FACTOR, _DESIGN_FACTOR, _BOOT_FACTOR = 5.0, 1.5, 1.5
@@ -286,7 +301,8 @@ class Estimate:
     def drivers(self) -> list[str]:
         """The study keys that size the largest memory terms, largest first."""
         keys = []
-        terms = sorted((bk for name, bk in self.parts.items() if name != "processes"), key=lambda bk: -bk[0])
+        terms = sorted((bk for name, bk in self.parts.items() if name not in ("processes", "figures")),
+                       key=lambda bk: -bk[0])
         for _, key in terms + [(0, "[run] n_jobs")] * ("processes" in self.parts):
             for k in key.split(" / "):
                 if k not in keys:
@@ -372,7 +388,7 @@ def _gemm_rate() -> float:
 
 
 def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False, n_jobs: int | None = None,
-             backend: str | None = None, measure: bool = True) -> Estimate:
+             backend: str | None = None, measure: bool = True, figures: bool = True) -> Estimate:
     """Predict the peak memory, FK evaluations and wall time of running ``spec``.
 
     Parameters
@@ -386,6 +402,9 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     measure : bool
         Time a small FK batch of the mechanism (a few ms) for the wall-time
         estimate; False leaves ``wall_time_s`` None.
+    figures : bool
+        The run draws the figures (``--no-figures``: False); their stage comes
+        after the Monte-Carlo, and its memory is counted in the peak.
     """
     mech = mech if mech is not None else spec.build_mechanism()
     backend = backend or spec.backend
@@ -458,14 +477,33 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     # per-pose tables of every model (small next to the rest)
     per_pose = len(models) * (n_ws + n_pts) * n_out1 * n_src * f8 * 12
     parts["tables"] = (per_pose, "[workspace] grid")
-    if backend == "loky" and n_workers > 1:
-        # worker processes: each imports numpy/scipy/SALib and maps the designs; the parent keeps
+    from kinsens.mechanisms.compiled import expected as compiled_expected
+
+    loky_workers = backend == "loky" and n_workers > 1
+    numba = compiled_expected() and bool(methods)
+    # the processes that run the kernels: the loky workers, else this one (a dask cluster's are not counted)
+    kernel_procs = n_workers if loky_workers else (0 if backend == "dask" else 1)
+    if loky_workers:
+        # worker processes: each imports numpy and kinsens' kernels and maps the designs; the parent keeps
         # up to 2 tasks per worker in flight (joblib's pre_dispatch)
         parts["worker designs"] = (3 * n_workers * design_x, "[analysis] samples / [run] n_jobs")
-        parts["processes"] = (n_workers * _PROCESS_BYTES, "[run] n_jobs")
+        parts["processes"] = (n_workers * (_WORKER_BYTES + numba * _NUMBA_BYTES) + _LOKY_BYTES, "[run] n_jobs")
+    # this process: its interpreter and libraries, and numba where it runs the kernels itself
+    this = _PROCESS_BYTES + (numba and kernel_procs == 1 and not loky_workers) * _NUMBA_BYTES
+    kept = _kept_preparations(mech, models, sobol_rows, n_src) if numba else 0
+    if kept and kernel_procs:
+        parts["kept preparations"] = (kernel_procs * kept, "[analysis] samples")
     parent = sum(b for b, _ in parts.values())
-    # + the interpreter and its libraries; x 1.15: calibrated against measured peaks (docs/long-runs.md)
-    peak = 1.15 * (max(parent, parent - kept_design + des) + _PROCESS_BYTES)
+    before = parent - parts["chunks"][0] - kept_design + des  # the precision design, before the Monte-Carlo
+    if figures:
+        # after the Monte-Carlo (the loky workers keep their pages): matplotlib and a figure in this process,
+        # and each forked drawing process' own pages (copy-on-write copies of this one's, its figures)
+        forks = 0 if n_workers == 1 or backend not in LOCAL_BACKENDS or not fork_available() else \
+            min(n_workers, cpu_count(), MAX_FIGURE_PROCESSES) - 1
+        parts["figures"] = (_FIGURE_BYTES + forks * _FORK_BYTES, "--no-figures")
+        parent += parts["figures"][0]
+    # x 1.15: calibrated against measured peaks (docs/long-runs.md)
+    peak = 1.15 * (max(parent, before) + this)
     largest = max(arrays, key=lambda a: a[1]) if arrays else ("none (no Monte-Carlo method)", 0, "[analysis] methods")
 
     fk_ws = n_ws * rows_ws
@@ -508,12 +546,25 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
         ((1 if quick else ro["fig14_geometries"]) if ro["fig14_geometries"] else 0)
     sub = estimate(dataclasses.replace(spec, methods=("sobol",), samples=n, mc_samples=max(16, n),
                                        second_order=False, convergence=False, robustness=None),
-                   mech, n_jobs=n_jobs, backend=backend, measure=measure)
+                   mech, n_jobs=n_jobs, backend=backend, measure=measure, figures=False)
     wall_all = None if est.wall_time_s is None or sub.wall_time_s is None else \
         est.wall_time_s + runs * sub.wall_time_s
     return dataclasses.replace(est, fk_evaluations=est.fk_evaluations + runs * sub.fk_evaluations,
                                peak_bytes=max(est.peak_bytes, sub.peak_bytes), wall_time_s=wall_all,
                                robustness_runs=runs, robustness_samples=n)
+
+
+def _kept_preparations(mech, models, sobol_rows: int, n_src: int) -> int:
+    """Bytes of per-sample preparations a process running the compiled kernels keeps for the assembled Saltelli
+    design (:func:`kinsens.mechanisms.base.per_sample`: the values over its byte bound are not kept, and it keeps
+    at most that bound)."""
+    from kinsens.mechanisms.base import PER_SAMPLE_MAX_BYTES
+    from kinsens.montecarlo.designs import ASSEMBLED_MAX_FLOATS
+
+    if not sobol_rows or sobol_rows * n_src > ASSEMBLED_MAX_FLOATS:
+        return 0  # not assembled: its blocks are built per call, writable, and nothing is kept
+    values = [8 * sobol_rows * mech.kept_floats(m) for m in models]
+    return min(PER_SAMPLE_MAX_BYTES, sum(v for v in values if v <= PER_SAMPLE_MAX_BYTES))
 
 
 def check_memory(est: Estimate, limit: int | None, path, *, source: str = "available memory") -> None:

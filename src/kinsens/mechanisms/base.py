@@ -394,6 +394,11 @@ class Mechanism(ABC):
         nominal, _ = self.perturbed_position(model, q, np.zeros((1, dp.shape[1])))
         return pos - nominal, ok
 
+    def kept_floats(self, model: str) -> int:
+        """Floats per sample row that the compiled kernel of ``model`` keeps for a read-only sample block
+        (:func:`per_sample`), for the memory estimate; 0 where it keeps nothing."""
+        return 0
+
     # -------------------------------------------------------------- helpers
     def _check_dp(self, dp: np.ndarray) -> np.ndarray:
         dp = np.atleast_2d(np.asarray(dp, dtype=float))

@@ -46,8 +46,8 @@ from functools import cache, wraps
 
 import numpy as np
 
-__all__ = ["available", "enabled", "numpy_paths", "hexapod_closure", "jit", "par2_chain_sum", "par2_chain_sum_samples",
-           "par2_closed_loop", "par2_closed_loop_samples", "use_compiled"]
+__all__ = ["available", "enabled", "expected", "numpy_paths", "hexapod_closure", "jit", "par2_chain_sum",
+           "par2_chain_sum_samples", "par2_closed_loop", "par2_closed_loop_samples", "use_compiled"]
 
 
 @cache
@@ -70,6 +70,15 @@ def enabled() -> bool:
         return False
     flag = os.environ.get("KINSENS_NO_NUMBA", "").strip().lower()
     return flag in ("", "0", "false", "no") and available()
+
+
+def expected() -> bool:
+    """What :func:`enabled` says outside :func:`numpy_paths`, without importing numba (~0.6 s): whether
+    numba is installed and ``KINSENS_NO_NUMBA`` unset (for the memory estimate)."""
+    import importlib.util
+
+    flag = os.environ.get("KINSENS_NO_NUMBA", "").strip().lower()
+    return flag in ("", "0", "false", "no") and importlib.util.find_spec("numba") is not None
 
 
 @contextlib.contextmanager

@@ -277,6 +277,11 @@ class PAR2(Mechanism):
             return self._chain_sum_position(q, dp)
         return self._closed_loop_position(q, dp)
 
+    def kept_floats(self, model: str) -> int:
+        """Per sample row: closed loop the offsets' cos/sin and ten perturbed lengths (:func:`par2_closed_loop_samples`),
+        chain sum the offsets' cos/sin and four lengths, each of both chains (:func:`par2_chain_sum_samples`)."""
+        return {"closed-loop": 14, "chain-sum": 16}[check_model(model, self.name)]
+
     def _chain_sum_position(self, q, dp, compiled=None):
         """Paper model, exact per chain: C0 + Σ_i [C_i(p + δp_i) - C_i(p)].
 

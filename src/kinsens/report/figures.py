@@ -14,7 +14,7 @@ from matplotlib.patches import Rectangle
 
 from kinsens.compare.convergence import convergence_output, convergence_stability
 from kinsens.indices.design import SCENARIOS
-from kinsens.resources import fork_available
+from kinsens.resources import MAX_FIGURE_PROCESSES, fork_available
 
 __all__ = ["index_bars", "points_profile", "design_bars", "si_map", "sobol_bars", "dominant_map", "error_histograms",
            "study_figures"]
@@ -589,9 +589,6 @@ FIGURE_COST = {"fig_SI_map": 0.9, "fig_rank_chart": 0.85, "fig_agreement": 0.85,
                "fig_convergence": 0.55, "fig_error_histograms": 0.55, "fig_G": 0.45, "fig_VG": 0.45,
                "fig_tornado": 0.4, "fig_p95_map": 0.35, "fig_tolerance_stack": 0.3, "fig_morris": 0.25,
                "fig_points": 0.25, "fig_dominant_source": 0.25, "fig_precision_design": 0.2, "fig_sketch": 0.15}
-#: at most this many processes draw figures: beyond it the dearest figure sets the time, and every forked
-#: worker adds its own matplotlib objects to the memory
-MAX_FIGURE_PROCESSES = 8
 
 
 def _cost(name: str) -> float:
@@ -646,11 +643,12 @@ def render_figures(ctx, names, folder, dpi: int = DPI, *, n_jobs: int = 1, meanw
     """Build the figures ``names`` of ``ctx`` and save them as ``folder/<name>.png`` (:func:`save_png`).
 
     With ``n_jobs`` > 1 (Linux), ``n_jobs - 1`` worker processes are forked (at most
-    :data:`MAX_FIGURE_PROCESSES` processes in all, one per figure at most): they inherit the study and the
-    imported matplotlib (nothing is pickled or imported again), and every process, this one included, renders
-    the next figure not yet taken (dearest first, :data:`FIGURE_COST`) until none is left. A figure is drawn by
-    the same code whichever process draws it, so its bytes do not depend on ``n_jobs``. ``meanwhile`` (a
-    callable, e.g. writing the CSVs) runs in this process once the workers are started, before it renders.
+    :data:`kinsens.resources.MAX_FIGURE_PROCESSES` processes in all, one per figure at most): they inherit the
+    study and the imported matplotlib (nothing is pickled or imported again), and every process, this one
+    included, renders the next figure not yet taken (dearest first, :data:`FIGURE_COST`) until none is left. A
+    figure is drawn by the same code whichever process draws it, so its bytes do not depend on ``n_jobs``.
+    ``meanwhile`` (a callable, e.g. writing the CSVs) runs in this process once the workers are started, before
+    it renders.
 
     A figure that fails, a worker that dies, or no worker reporting for ``timeout_s`` raises
     :class:`FigureError` (the workers are stopped first); a failing figure's error names it.
