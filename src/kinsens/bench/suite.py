@@ -180,6 +180,7 @@ class BenchSettings:
     study_quick : bool
         ``quick=True`` for :func:`kinsens.pipeline.run_study`.
     study_repeats : int
+        Timed runs of the flagship without the memory sampler; 0: the sampled run's times.
     baseline_poses : int
         Poses (evenly spaced over the 105) on which the SALib pipeline runs.
     scaling_samples : tuple of int
@@ -242,7 +243,7 @@ def bench_settings(quick: bool) -> BenchSettings:
     if quick:
         return BenchSettings(quick=True, repeats=3, fk_samples=256, fk_python_rows=100, fk_fsolve_rows=2,
                              sobol_samples=256, sobol_salib_outputs=3, study_samples=64, study_quick=True,
-                             study_repeats=1, baseline_poses=4, scaling_samples=(32, 64, 128, 256),
+                             study_repeats=0, baseline_poses=4, scaling_samples=(32, 64, 128, 256),
                              speedup_repeats=1, memory_samples=2**8, memory_grid=(5, 4), probe_seconds=0.1,
                              closure_samples=64, hexapod_poses=20, hexapod_samples=256, hexapod_fsolve_rows=1,
                              hexapod_study_quick=True, hexapod_study_samples=16, calibration_machines=128,
@@ -1214,9 +1215,11 @@ def _case_sobol(s: BenchSettings, spec, ctx) -> dict:
 def _case_study(s: BenchSettings, spec, study_path: Path) -> dict:
     args = {"study": str(study_path), "samples": s.study_samples, "quick": s.study_quick}
     # timed runs without the memory sampler (it reads /proc/<pid>/smaps_rollup of every process of the tree
-    # every 50 ms: measured 0.2-1.2 s more on the flagship's ~8 s), then one sampled run for the memory figures
+    # every 50 ms: measured 0.2-1.2 s more on the flagship's ~8 s), then one sampled run for the memory figures;
+    # study_repeats = 0 (the quick suite, a smoke test): the sampled run gives the times too
     runs = [_run_child("study", args, sample_memory=False) for _ in range(s.study_repeats)]
     mem_run = _run_child("study", args)
+    runs = runs or [mem_run]
     from kinsens.pipeline import mc_config, prepare
 
     ctx = prepare(spec)
@@ -1258,7 +1261,7 @@ def _case_study(s: BenchSettings, spec, study_path: Path) -> dict:
                   "quick": s.study_quick, "models": models, "poses": P_all, "baseline_poses": len(poses),
                   "baseline_pose_index": poses, "baseline_rows": base.get("n_rows"),
                   "kinsens_n_jobs": cfg.n_jobs, "kinsens_methods": list(spec.methods),
-                  "kinsens_figures": runs[0].get("n_figures")},
+                  "kinsens_figures": runs[0].get("n_figures"), "timed_unsampled": runs[0] is not mem_run},
         "figures": fig,
         "ratios": {"vs_salib": extrap / fig["kinsens_study"]["median"],
                    "memory_salib_subset_over_kinsens": fig["salib_peak_rss_subset"]["median"]
@@ -1822,9 +1825,11 @@ def _notes_study(report, c, t, notes):
         f"kinsens: `run_study` on `{Path(se['study']).name}` in a subprocess (N = {se['samples']}"
         f"{', quick' if se['quick'] else ''}, n_jobs = {se['kinsens_n_jobs']}, methods "
         f"{', '.join(se['kinsens_methods'])}, both models, deterministic indices, design review, figures); "
-        f"time measured inside the child around `run_study`, in {st['figures']['kinsens_study']['n']} "
-        f"runs without the memory sampler (kinsens_study; one more run, sampled, gives the memory figures "
-        f"and kinsens_study_memory_sampled). Baseline: SALib `ProblemSpec` "
+        f"time measured inside the child around `run_study`, "
+        + (f"in {st['figures']['kinsens_study']['n']} runs without the memory sampler (kinsens_study; one more "
+           f"run, sampled, gives the memory figures and kinsens_study_memory_sampled)" if se.get("timed_unsampled", True)
+           else "in the one run, sampled, that gives the memory figures too (the quick suite)")
+        + ". Baseline: SALib `ProblemSpec` "
         f"(sample_sobol, per-sample pure-Python FK loop, analyze_sobol per output), {', '.join(se['models'])}, "
         f"sobol only, single process. **The baseline is extrapolated**: it ran on {se['baseline_poses']} of "
         f"{se['poses']} poses; its evaluate and analyse times are scaled linearly by "
