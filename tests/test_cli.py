@@ -127,7 +127,9 @@ def test_bad_command_line(tmp_path, capsys, args, match):
 @pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "studies").glob("*.toml")),
                          ids=lambda p: p.stem)
 def test_dry_run_of_committed_studies(path, tmp_path, capsys):
-    """The committed studies fit a small machine: under 2 GiB at their peak with two workers."""
+    """The committed studies fit a small machine: their estimated peak with two workers, figures included, is
+    under 2.5 GiB. The estimate is an upper bound (docs/long-runs.md); the largest, gough_stewart, is estimated at
+    2.0 GiB and measured at 1.24 GiB (the process tree's PSS, 2026-12-25)."""
     from kinsens.resources import estimate
     from kinsens.study.spec import load_study
 
@@ -135,4 +137,4 @@ def test_dry_run_of_committed_studies(path, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "peak memory (estimate)" in out and "valid; a run would write" in out
     assert not (tmp_path / "o").exists()
-    assert estimate(load_study(path), n_jobs=2, measure=False).peak_bytes < 2 * 2**30
+    assert estimate(load_study(path), n_jobs=2, measure=False).peak_bytes < 2.5 * 2**30

@@ -462,3 +462,84 @@ def test_check_scheduler_accepts_a_listening_port():
         s.listen()
         check_scheduler(f"tcp://127.0.0.1:{s.getsockname()[1]}", 1.0)
         check_scheduler(f"127.0.0.1:{s.getsockname()[1]}", 1.0)
+
+
+def _peak(text: str) -> str:
+    return re.search(r"peak memory \(estimate\): (.*)", text).group(1)
+
+
+def test_the_run_and_the_dry_run_size_the_figures_as_the_run_draws_them(tmp_path, capsys, monkeypatch):
+    """--no-figures reaches the estimate from the command line and from run_study; the figure processes are
+    counted for every backend, as the run forks them (kinsens.resources.figure_processes, also the pipeline's)."""
+    from kinsens import pipeline, resources
+    from kinsens.study.spec import load_study
+
+    monkeypatch.setattr(resources, "cpu_count", lambda: 2)
+    monkeypatch.setattr(resources, "fork_available", lambda: True)
+    study = tmp_path / "s.toml"
+    study.write_text(TEXT)
+    peaks = {}
+    for flags in ((), ("--no-figures",)):
+        assert main(["run", str(study), "--out", str(tmp_path / "o"), "--dry-run", "--n-jobs", "2", *flags]) == 0
+        peaks[flags] = _peak(capsys.readouterr().out)
+    assert peaks[()] != peaks[("--no-figures",)]
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def check(est, *a, **k):
+        seen.append(est.parts.get("figures"))
+        raise Stop
+
+    monkeypatch.setattr(resources, "check_memory", check)
+    spec = load_study(study)
+    for figures in (True, False):
+        with pytest.raises(Stop):
+            pipeline.run_study(spec, out=tmp_path / "o", n_jobs=2, figures=figures)
+    assert seen[0][0] == resources._FIGURE_BYTES + resources._FORK_BYTES and seen[1] is None
+    for backend in ("sequential", "threading", "dask"):  # n_jobs = 2 forks one drawing process whatever the backend
+        est = resources.estimate(spec, n_jobs=2, backend=backend, measure=False)
+        assert est.parts["figures"][0] == resources._FIGURE_BYTES + resources._FORK_BYTES, backend
+    assert resources.figure_processes(1) == 1 and resources.figure_processes(-1) == 2
+
+    class Ctx:
+        mc_config = pipeline.mc_config(spec, n_jobs=2, backend="sequential")
+
+    assert pipeline._figure_processes(Ctx) == resources.figure_processes(2) == 2
+
+
+def test_estimate_counts_a_local_dask_cluster_and_no_workers_without_a_monte_carlo(tmp_path, capsys, monkeypatch):
+    """The 2-worker dask cluster a run starts on this machine is counted (a remote one is not); a study without
+    Monte-Carlo methods starts no worker; a refusal where the figures weigh names --no-figures."""
+    import dataclasses
+
+    from kinsens import resources
+    from kinsens.mechanisms import compiled
+    from kinsens.study.spec import load_study
+
+    monkeypatch.setattr(compiled, "expected", lambda: True)
+    spec = load_study(ROOT / "studies" / "par2_paper.toml")
+    local = resources.estimate(spec, n_jobs=2, backend="dask", measure=False)
+    assert local.parts["processes"][0] == 2 * (resources._DASK_WORKER_BYTES + resources._NUMBA_BYTES)
+    remote = resources.estimate(dataclasses.replace(spec, scheduler="tcp://10.0.0.1:8786"), n_jobs=2,
+                                backend="dask", measure=False)
+    assert "processes" not in remote.parts and "kept preparations" not in remote.parts
+    none = dataclasses.replace(spec, methods=())
+    est = resources.estimate(none, n_jobs=2, backend="loky", measure=False)
+    assert "processes" not in est.parts and "worker designs" not in est.parts
+    assert "--no-figures" in est.remedies()
+    rc, lines, dt, path = _run(tmp_path, capsys, TEXT.replace('methods = ["sobol", "morris"]', "methods = []"),
+                               "--max-memory", "120M", quick=False)
+    assert rc == 2
+    # _run passes --no-figures: the figures are not counted, so not named
+    assert "--no-figures" not in lines[0] and "reduce [workspace] grid" in lines[0], lines
+
+
+def test_expected_imports_no_numba():
+    import subprocess
+    import sys
+
+    code = ("import sys; from kinsens.mechanisms import compiled; compiled.expected(); "
+            "assert 'numba' not in sys.modules, 'numba imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

@@ -154,7 +154,8 @@ def _cmd_run(args) -> int:
                 check_scheduler(scheduler, SCHEDULER_TIMEOUT_S, path=spec.path, section="run", key="scheduler")
         mech = spec.build_mechanism()
         # the measured FK rate (for the wall-time estimate) only where it is printed: it costs ~1 s
-        est = estimate(spec, mech, samples=args.samples, quick=args.quick, n_jobs=n_jobs, backend=backend,
+        run_jobs = n_jobs if warning else args.n_jobs  # what run_study is given (None: the study's)
+        est = estimate(spec, mech, samples=args.samples, quick=args.quick, n_jobs=run_jobs, backend=backend,
                        measure=args.dry_run, figures=not args.no_figures)
         if args.dry_run:
             print(est.text())
@@ -162,7 +163,7 @@ def _cmd_run(args) -> int:
         out = args.out if args.out is not None else Path("reports") / spec.name
         check_destination(out, required_bytes=max(MIN_FREE_BYTES, est.report_bytes))  # before any computation
         # pass n_jobs only when it was capped, so that the manifest keeps the study's own setting otherwise
-        plans.append((spec, out, n_jobs if warning else args.n_jobs, backend, scheduler))
+        plans.append((spec, out, run_jobs, backend, scheduler))
     if args.dry_run:
         from kinsens.pipeline import prepare
 

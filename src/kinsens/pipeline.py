@@ -892,12 +892,11 @@ def _manifest(ctx: StudyResult) -> dict:
 
 
 def _figure_processes(ctx: StudyResult) -> int:
-    """Processes rendering the figures: 1 with ``n_jobs = 1`` or without fork (not Linux), else up to the cores
-    (``n_jobs`` capped)."""
-    from kinsens.resources import cap_n_jobs, fork_available
+    """Processes rendering the figures (:func:`kinsens.resources.figure_processes` of the run's ``n_jobs``)."""
+    from kinsens.resources import figure_processes
 
     cfg = ctx.mc_config
-    return 1 if cfg is None or cfg.n_jobs == 1 or not fork_available() else cap_n_jobs(cfg.n_jobs, "loky")[0]
+    return 1 if cfg is None else figure_processes(cfg.n_jobs)
 
 
 def _render_figures(ctx: StudyResult, folder: Path, meanwhile=None) -> None:

@@ -75,13 +75,19 @@ _REPORT_BYTES = 8 * 2**20   # tables, figures and the HTML report of a committed
 #: resident sizes measured on the reference machine (2026-12-25, RSS): the parent process with numpy, scipy.stats,
 #: pandas, SALib and kinsens (130 MiB); a loky worker with numpy, joblib and kinsens' kernel modules (37 MiB warm,
 #: no scipy.stats, pandas or SALib); numba, llvmlite and the loaded kernels in a process that runs them (+123 MiB,
-#: in every worker, and in the parent when it runs the Monte-Carlo itself); loky's manager and resource tracker
-#: (38 + 12 MiB); matplotlib and one figure being drawn (2x canvas, its RGB and palette copies) in a drawing
-#: process (+67 MiB: the flagship at n_jobs = 1, 388 MiB without figures, 455 MiB with)
+#: in every worker, and in the parent when it runs the Monte-Carlo itself; ~50 MiB more while the first run after
+#: an install compiles them: puma560 in one process, 583 MiB against 531-542 MiB with the kernels cached); loky's
+#: manager and resource tracker (38 + 12 MiB); matplotlib and one figure being drawn (2x canvas, its RGB and
+#: palette copies) in a drawing process (+67 MiB: the flagship at n_jobs = 1, 388 MiB without figures, 455 MiB
+#: with)
 _PROCESS_BYTES = 135 * 2**20
 _WORKER_BYTES = 45 * 2**20
-_NUMBA_BYTES = 125 * 2**20
+_NUMBA_BYTES = 175 * 2**20  # 123 MiB measured warm; the first run after an install compiles: ~50 MiB more
 _LOKY_BYTES = 50 * 2**20
+#: a worker process of the local dask cluster (``Client(processes=True, n_workers=2)``): distributed, and the
+#: samplers it draws its designs with (scipy.stats, SALib): 412-425 MiB RSS at its peak in the flagship, of
+#: which 114 MiB of chunk and ~125 MiB of numba
+_DASK_WORKER_BYTES = 180 * 2**20
 _FIGURE_BYTES = 70 * 2**20
 #: the pages of a forked figure process of the flagship (n_jobs = 2) that are its own: 2 PSS - RSS = 2 x 232 - 294 MiB
 _FORK_BYTES = 170 * 2**20
@@ -301,12 +307,20 @@ class Estimate:
     def drivers(self) -> list[str]:
         """The study keys that size the largest memory terms, largest first."""
         keys = []
-        terms = sorted((bk for name, bk in self.parts.items() if name not in ("processes", "figures")),
+        terms = sorted((bk for name, bk in self.parts.items() if name not in ("processes", "figures") and bk[0]),
                        key=lambda bk: -bk[0])
-        for _, key in terms + [(0, "[run] n_jobs")] * ("processes" in self.parts):
+        for _, key in terms + ([self.parts["processes"]] if "processes" in self.parts else []):
             for k in key.split(" / "):
                 if k not in keys:
                     keys.append(k)
+        return keys
+
+    def remedies(self) -> list[str]:
+        """What a refused run can change, the study keys first (:meth:`drivers`); ``--no-figures`` where the
+        figures' memory is at least a tenth of the peak."""
+        keys = self.drivers()[:4]
+        if self.parts.get("figures", (0,))[0] >= 0.1 * self.peak_bytes:
+            keys.append("--no-figures")
         return keys
 
     def text(self) -> str:
@@ -409,8 +423,9 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     mech = mech if mech is not None else spec.build_mechanism()
     backend = backend or spec.backend
     n_workers, _ = cap_n_jobs(n_jobs if n_jobs is not None else spec.n_jobs, backend)
+    local_dask = backend == "dask" and not spec.scheduler  # the 2-worker cluster a run starts on this machine
     if backend == "dask":
-        n_workers = 2 if not (spec.scheduler or False) else 1  # a remote cluster's memory is not ours
+        n_workers = 2 if local_dask else 1  # a remote cluster's memory is not ours
     n_ws, n_pts = _pose_counts(spec, mech)
     n_src, D, n_out = mech.n_sources, _n_active(spec, mech), len(mech.outputs)
     n_out1 = n_out + 1
@@ -479,27 +494,31 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     parts["tables"] = (per_pose, "[workspace] grid")
     from kinsens.mechanisms.compiled import expected as compiled_expected
 
-    loky_workers = backend == "loky" and n_workers > 1
-    numba = compiled_expected() and bool(methods)
-    # the processes that run the kernels: the loky workers, else this one (a dask cluster's are not counted)
-    kernel_procs = n_workers if loky_workers else (0 if backend == "dask" else 1)
+    mc = bool(methods)  # worker processes run only a Monte-Carlo
+    loky_workers = mc and backend == "loky" and n_workers > 1
+    numba = compiled_expected() and mc
+    # the processes that run the kernels: the workers (loky, a local dask cluster), else this one (a remote
+    # cluster's are not counted)
+    kernel_procs = n_workers if loky_workers or local_dask else (0 if backend == "dask" else 1)
     if loky_workers:
         # worker processes: each imports numpy and kinsens' kernels and maps the designs; the parent keeps
         # up to 2 tasks per worker in flight (joblib's pre_dispatch)
         parts["worker designs"] = (3 * n_workers * design_x, "[analysis] samples / [run] n_jobs")
         parts["processes"] = (n_workers * (_WORKER_BYTES + numba * _NUMBA_BYTES) + _LOKY_BYTES, "[run] n_jobs")
+    elif mc and local_dask:  # each worker draws its own designs
+        parts["worker designs"] = (2 * n_workers * design_x, "[analysis] samples")
+        parts["processes"] = (n_workers * (_DASK_WORKER_BYTES + numba * _NUMBA_BYTES), "[run] backend")
     # this process: its interpreter and libraries, and numba where it runs the kernels itself
-    this = _PROCESS_BYTES + (numba and kernel_procs == 1 and not loky_workers) * _NUMBA_BYTES
+    this = _PROCESS_BYTES + (numba and kernel_procs == 1 and not (loky_workers or local_dask)) * _NUMBA_BYTES
     kept = _kept_preparations(mech, models, sobol_rows, n_src) if numba else 0
     if kept and kernel_procs:
         parts["kept preparations"] = (kernel_procs * kept, "[analysis] samples")
     parent = sum(b for b, _ in parts.values())
     before = parent - parts["chunks"][0] - kept_design + des  # the precision design, before the Monte-Carlo
     if figures:
-        # after the Monte-Carlo (the loky workers keep their pages): matplotlib and a figure in this process,
-        # and each forked drawing process' own pages (copy-on-write copies of this one's, its figures)
-        forks = 0 if n_workers == 1 or backend not in LOCAL_BACKENDS or not fork_available() else \
-            min(n_workers, cpu_count(), MAX_FIGURE_PROCESSES) - 1
+        # after the Monte-Carlo (its workers keep their pages): matplotlib and a figure in this process, and
+        # each forked drawing process' own pages (copy-on-write copies of this one's, its figures)
+        forks = figure_processes(n_jobs if n_jobs is not None else spec.n_jobs) - 1
         parts["figures"] = (_FIGURE_BYTES + forks * _FORK_BYTES, "--no-figures")
         parent += parts["figures"][0]
     # x 1.15: calibrated against measured peaks (docs/long-runs.md)
@@ -556,15 +575,32 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
 
 def _kept_preparations(mech, models, sobol_rows: int, n_src: int) -> int:
     """Bytes of per-sample preparations a process running the compiled kernels keeps for the assembled Saltelli
-    design (:func:`kinsens.mechanisms.base.per_sample`: the values over its byte bound are not kept, and it keeps
-    at most that bound)."""
+    design's blocks (:func:`kinsens.mechanisms.base.per_sample`, which keeps at most its byte bound)."""
     from kinsens.mechanisms.base import PER_SAMPLE_MAX_BYTES
     from kinsens.montecarlo.designs import ASSEMBLED_MAX_FLOATS
 
     if not sobol_rows or sobol_rows * n_src > ASSEMBLED_MAX_FLOATS:
         return 0  # not assembled: its blocks are built per call, writable, and nothing is kept
+    # per_sample keeps a block's value unless it is over the bound by itself; the blocks of a design of at most
+    # ASSEMBLED_MAX_FLOATS values are smaller than the whole design: counting the whole design's value bounds them
     values = [8 * sobol_rows * mech.kept_floats(m) for m in models]
-    return min(PER_SAMPLE_MAX_BYTES, sum(v for v in values if v <= PER_SAMPLE_MAX_BYTES))
+    return min(PER_SAMPLE_MAX_BYTES, sum(values))
+
+
+def figure_processes(n_jobs: int) -> int:
+    """Processes drawing a run's figures (:func:`kinsens.report.figures.render_figures`): 1 with ``n_jobs = 1``
+    or without fork (not Linux), else up to the cores (``n_jobs`` capped as for loky; any backend: the figures
+    are drawn on this machine), at most :data:`MAX_FIGURE_PROCESSES`."""
+    if n_jobs == 1 or not fork_available():
+        return 1
+    return min(cap_n_jobs(n_jobs, "loky")[0], MAX_FIGURE_PROCESSES)
+
+
+def _remedy_text(remedies: list[str]) -> str:
+    keys = [r for r in remedies if r.startswith("[")]
+    flags = [r for r in remedies if not r.startswith("[")]
+    return "; ".join(([f"reduce {', '.join(keys)}"] if keys else []) + [f"pass {f}" for f in flags]) or \
+        "reduce [analysis] samples"
 
 
 def check_memory(est: Estimate, limit: int | None, path, *, source: str = "available memory") -> None:
@@ -578,4 +614,4 @@ def check_memory(est: Estimate, limit: int | None, path, *, source: str = "avail
     desc, nbytes, _ = est.largest_array
     raise StudyError(path, section, f"is too large for the memory: the study needs an estimated {format_bytes(est.peak_bytes)} of memory at its "
                      f"peak (largest array: {desc}, {format_bytes(nbytes)}), more than the {format_bytes(limit)} of "
-                     f"{source}; reduce {', '.join(keys[:4])}, or see `kinsens run --dry-run`.", key)
+                     f"{source}; {_remedy_text(est.remedies())}, or see `kinsens run --dry-run`.", key)
