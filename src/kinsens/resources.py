@@ -422,7 +422,8 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     """
     mech = mech if mech is not None else spec.build_mechanism()
     backend = backend or spec.backend
-    n_workers, _ = cap_n_jobs(n_jobs if n_jobs is not None else spec.n_jobs, backend)
+    jobs = n_jobs if n_jobs is not None else spec.n_jobs
+    n_workers, _ = cap_n_jobs(jobs, backend)
     local_dask = backend == "dask" and not spec.scheduler  # the 2-worker cluster a run starts on this machine
     if backend == "dask":
         n_workers = 2 if local_dask else 1  # a remote cluster's memory is not ours
@@ -499,7 +500,8 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     numba = compiled_expected() and mc
     # the processes that run the kernels: the workers (loky, a local dask cluster), else this one (a remote
     # cluster's are not counted)
-    kernel_procs = n_workers if loky_workers or local_dask else (0 if backend == "dask" else 1)
+    in_this = not (loky_workers or local_dask) and backend != "dask"
+    kernel_procs = 1 if in_this else (n_workers if loky_workers or local_dask else 0)
     if loky_workers:
         # worker processes: each imports numpy and kinsens' kernels and maps the designs; the parent keeps
         # up to 2 tasks per worker in flight (joblib's pre_dispatch)
@@ -509,7 +511,7 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
         parts["worker designs"] = (2 * n_workers * design_x, "[analysis] samples")
         parts["processes"] = (n_workers * (_DASK_WORKER_BYTES + numba * _NUMBA_BYTES), "[run] backend")
     # this process: its interpreter and libraries, and numba where it runs the kernels itself
-    this = _PROCESS_BYTES + (numba and kernel_procs == 1 and not (loky_workers or local_dask)) * _NUMBA_BYTES
+    this = _PROCESS_BYTES + (numba and in_this) * _NUMBA_BYTES
     kept = _kept_preparations(mech, models, sobol_rows, n_src) if numba else 0
     if kept and kernel_procs:
         parts["kept preparations"] = (kernel_procs * kept, "[analysis] samples")
@@ -518,7 +520,7 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     if figures:
         # after the Monte-Carlo (its workers keep their pages): matplotlib and a figure in this process, and
         # each forked drawing process' own pages (copy-on-write copies of this one's, its figures)
-        forks = figure_processes(n_jobs if n_jobs is not None else spec.n_jobs) - 1
+        forks = figure_processes(jobs) - 1
         parts["figures"] = (_FIGURE_BYTES + forks * _FORK_BYTES, "--no-figures")
         parent += parts["figures"][0]
     # x 1.15: calibrated against measured peaks (docs/long-runs.md)

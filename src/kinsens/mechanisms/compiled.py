@@ -68,8 +68,12 @@ def enabled() -> bool:
     :func:`numpy_paths`."""
     if _NUMPY_ONLY.get():
         return False
-    flag = os.environ.get("KINSENS_NO_NUMBA", "").strip().lower()
-    return flag in ("", "0", "false", "no") and available()
+    return _not_refused() and available()
+
+
+def _not_refused() -> bool:
+    """``KINSENS_NO_NUMBA`` unset (or ``0``/``false``/``no``/empty)."""
+    return os.environ.get("KINSENS_NO_NUMBA", "").strip().lower() in ("", "0", "false", "no")
 
 
 def expected() -> bool:
@@ -77,8 +81,7 @@ def expected() -> bool:
     numba is installed and ``KINSENS_NO_NUMBA`` unset (for the memory estimate)."""
     import importlib.util
 
-    flag = os.environ.get("KINSENS_NO_NUMBA", "").strip().lower()
-    return flag in ("", "0", "false", "no") and importlib.util.find_spec("numba") is not None
+    return _not_refused() and importlib.util.find_spec("numba") is not None
 
 
 @contextlib.contextmanager
