@@ -536,6 +536,42 @@ def test_estimate_counts_a_local_dask_cluster_and_no_workers_without_a_monte_car
     assert "--no-figures" not in lines[0] and "reduce [workspace] grid" in lines[0], lines
 
 
+def test_a_scheduler_given_on_the_command_line_reaches_the_estimate(tmp_path, capsys, monkeypatch):
+    """With --scheduler (or run_study's scheduler) the dask workers are the remote cluster's: the local
+    2-worker cluster is not counted, as with the study's own [run] scheduler."""
+    from kinsens import cli, pipeline, resources
+    from kinsens.study.spec import load_study
+
+    monkeypatch.setattr(resources, "check_scheduler", lambda *a, **k: None)  # no scheduler needs to listen
+    study = tmp_path / "s.toml"
+    study.write_text(TEXT)
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def check(est, *a, **k):
+        seen.append("processes" in est.parts)
+        raise Stop
+
+    peaks = []
+    for extra in ((), ("--scheduler", "tcp://10.0.0.1:8786")):
+        assert cli.main(["run", str(study), "--out", str(tmp_path / "o"), "--dry-run", "--backend", "dask",
+                         *extra]) == 0
+        peaks.append(_peak(capsys.readouterr().out))
+    local = resources.estimate(load_study(study), backend="dask", measure=False)
+    remote = resources.estimate(load_study(study), backend="dask", scheduler="tcp://10.0.0.1:8786", measure=False)
+    assert "processes" in local.parts and "processes" not in remote.parts
+    assert peaks == [resources.format_bytes(e.peak_bytes) for e in (local, remote)] and peaks[0] != peaks[1]
+    monkeypatch.setattr(resources, "check_memory", check)
+    spec = load_study(study)
+    assert spec.scheduler is None
+    for scheduler in (None, "tcp://10.0.0.1:8786"):
+        with pytest.raises(Stop):
+            pipeline.run_study(spec, out=tmp_path / "o", n_jobs=2, backend="dask", scheduler=scheduler)
+    assert seen == [True, False]
+
+
 def test_expected_imports_no_numba():
     import subprocess
     import sys

@@ -156,7 +156,7 @@ def _cmd_run(args) -> int:
         # the measured FK rate (for the wall-time estimate) only where it is printed: it costs ~1 s
         run_jobs = n_jobs if warning else args.n_jobs  # what run_study is given (None: the study's)
         est = estimate(spec, mech, samples=args.samples, quick=args.quick, n_jobs=run_jobs, backend=backend,
-                       measure=args.dry_run, figures=not args.no_figures)
+                       scheduler=scheduler, measure=args.dry_run, figures=not args.no_figures)
         if args.dry_run:
             print(est.text())
         check_memory(est, limit, spec.path, source=source)

@@ -708,8 +708,8 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
 
     t0 = time.perf_counter()
     cfg = mc_config(spec, n_jobs=n_jobs, backend=backend, samples=samples, quick=quick, progress=not quiet)
-    est = estimate(spec, samples=samples, quick=quick, n_jobs=cfg.n_jobs, backend=cfg.backend, measure=False,
-                   figures=figures)
+    est = estimate(spec, samples=samples, quick=quick, n_jobs=cfg.n_jobs, backend=cfg.backend,
+                   scheduler=scheduler, measure=False, figures=figures)
     check_memory(est, available_memory(), spec.path)  # refused up front, with the estimate and the keys
     out = Path(out) if out is not None else Path("reports") / spec.name
     log = (lambda msg: None) if quiet else (lambda msg: print(f"kinsens: {msg}", file=sys.stderr))

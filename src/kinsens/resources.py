@@ -402,7 +402,8 @@ def _gemm_rate() -> float:
 
 
 def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False, n_jobs: int | None = None,
-             backend: str | None = None, measure: bool = True, figures: bool = True) -> Estimate:
+             backend: str | None = None, scheduler: str | None = None, measure: bool = True,
+             figures: bool = True) -> Estimate:
     """Predict the peak memory, FK evaluations and wall time of running ``spec``.
 
     Parameters
@@ -413,6 +414,10 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
         ``spec.build_mechanism()`` if omitted.
     samples, quick, n_jobs, backend :
         The command-line overrides, as :func:`kinsens.pipeline.mc_config` applies them.
+    scheduler : str, optional
+        A dask scheduler's address given on the command line (else the study's
+        ``[run] scheduler``): its workers are not this machine's and are not
+        counted; without one, a dask run's local 2-worker cluster is.
     measure : bool
         Time a small FK batch of the mechanism (a few ms) for the wall-time
         estimate; False leaves ``wall_time_s`` None.
@@ -424,7 +429,7 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     backend = backend or spec.backend
     jobs = n_jobs if n_jobs is not None else spec.n_jobs
     n_workers, _ = cap_n_jobs(jobs, backend)
-    local_dask = backend == "dask" and not spec.scheduler  # the 2-worker cluster a run starts on this machine
+    local_dask = backend == "dask" and not (scheduler or spec.scheduler)  # the 2-worker cluster a run starts here
     if backend == "dask":
         n_workers = 2 if local_dask else 1  # a remote cluster's memory is not ours
     n_ws, n_pts = _pose_counts(spec, mech)
@@ -567,7 +572,7 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
         ((1 if quick else ro["fig14_geometries"]) if ro["fig14_geometries"] else 0)
     sub = estimate(dataclasses.replace(spec, methods=("sobol",), samples=n, mc_samples=max(16, n),
                                        second_order=False, convergence=False, robustness=None),
-                   mech, n_jobs=n_jobs, backend=backend, measure=measure, figures=False)
+                   mech, n_jobs=n_jobs, backend=backend, scheduler=scheduler, measure=measure, figures=False)
     wall_all = None if est.wall_time_s is None or sub.wall_time_s is None else \
         est.wall_time_s + runs * sub.wall_time_s
     return dataclasses.replace(est, fk_evaluations=est.fk_evaluations + runs * sub.fk_evaluations,
