@@ -986,7 +986,28 @@ def agreement_heatmap(agreement, ax=None):
     ax.set_title("Agreement of the rankings: Kendall τ of every (model, method) pair", fontsize=FONT + 1)
     if own:
         _fit(fig)
+        _crop_to_box(fig, ax)
     return fig
+
+
+def _crop_to_box(fig, ax, pad=LAYOUT_PAD) -> None:
+    """The square cells of ``ax``, its only panel, leave part of its slot empty (the box is centred in it): the
+    figure loses that height (or width), the slot becomes the box, and the decorations, placed by the box, keep
+    their place: margins of ``pad`` plus their reach beyond the box."""
+    ax.apply_aspect()
+    pos, slot = ax.get_position(), ax.get_position(original=True)
+    W, H = fig.get_size_inches()
+    w, h = pos.width * W, pos.height * H
+    dw, dh = (slot.width - pos.width) * W, (slot.height - pos.height) * H
+    if dw < 0.01 and dh < 0.01:
+        return
+    left, right, bottom, top = (pad + e for e in _extents(ax, w, h))
+    W2 = left + w + right if dw >= 0.01 else W
+    H2 = bottom + h + top if dh >= 0.01 else H
+    fig.set_size_inches(W2, H2)
+    x0 = left if dw >= 0.01 else pos.x0 * W
+    y0 = bottom if dh >= 0.01 else pos.y0 * H
+    fig.subplots_adjust(left=x0 / W2, right=(x0 + w) / W2, bottom=y0 / H2, top=(y0 + h) / H2)
 
 
 def tornado(contributors, ax=None):
