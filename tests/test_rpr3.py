@@ -155,3 +155,71 @@ def test_block_size_does_not_change_a_bit(rpr):
     b, okb = rpr.perturbed_position("closed-loop", q, dp, block=50)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(oka, okb)
+
+
+_NEAR_SINGULAR = """
+[study]
+name = "rpr_near_singular"
+
+[mechanism]
+type = "3-rpr"
+
+[workspace]
+x = [150.0, 250.0]
+y = [80.0, 150.0]
+phi = {phi}
+grid = [2, 2]
+
+[points]
+samples = 2
+
+[tolerances]
+linear = 0.05
+angular = 0.0
+
+[analysis]
+methods = ["sobol"]
+samples = 64
+bootstrap = 10
+convergence = true
+
+[design]
+vital = ["l1", "l2", "l3"]
+spec_mm = 0.2
+mc_samples = 64
+"""
+
+
+def test_a_singular_nominal_pose_is_refused_by_the_run_and_the_dry_run(tmp_path, capsys):
+    """phi = 0 puts the default 3-RPR on its singular orientation: one clean line naming [workspace], exit 2, the
+    same for --dry-run (the check is in prepare), nothing written."""
+    from kinsens.cli import main
+
+    study = tmp_path / "s.toml"
+    study.write_text(_NEAR_SINGULAR.format(phi=0.0))
+    for extra in ((), ("--dry-run",)):
+        assert main(["run", str(study), "--out", str(tmp_path / "o"), "--quiet", *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"kinsens: error: {study}: [workspace] has a singular pose"), err
+        assert "reciprocal condition number" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_machines_that_cannot_assemble_at_every_pose_are_said_first(tmp_path, recwarn):
+    """phi = 0.5 deg: half the sampled machines cross the singularity and fail to assemble at every pose, so no
+    Monte-Carlo index is defined. The run completes (no figure or report step trips over the NaNs, no warning),
+    and the answer says so first."""
+    from kinsens.pipeline import run_study
+    from kinsens.study.spec import load_study
+
+    study = tmp_path / "s.toml"
+    study.write_text(_NEAR_SINGULAR.format(phi=0.5))
+    ctx = run_study(load_study(study), out=tmp_path / "o", n_jobs=1)
+    e = ctx.frames["errors"]
+    assert (e["n_failed"] > 0).all() and ctx.frames["gsa"].query("method == 'sobol'")["value"].isna().all()
+    answer = (tmp_path / "o" / "summary.md").read_text(encoding="utf-8").split("## The answer", 1)[1].strip()
+    assert answer.startswith("On the closed-loop model ") and "cannot assemble, at every one of its 4 " in answer
+    assert "so none is defined here" in answer
+    assert "fig_convergence.png" not in {p.name for p in (tmp_path / "o").iterdir()}
+    assert "no Sobol index is defined at any N" in (tmp_path / "o" / "report.html").read_text(encoding="utf-8")
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in recwarn]

@@ -241,6 +241,13 @@ def prepare(spec) -> StudyResult:
             points = from_points(mech, box.points[: p["samples"]])
     except (UnreachableError, SingularPoseError) as exc:
         raise StudyError(spec.path, "points", f"is not reachable: {exc}") from None
+    for section, poses in (("workspace", ws), ("points", points)):  # here, so that --dry-run refuses it too
+        for model in spec.models:
+            try:
+                mech.jacobian(model, poses.q)
+            except SingularPoseError as exc:
+                raise StudyError(spec.path, section, f"has a singular pose ({model} model), where the error "
+                                 f"Jacobian of the paper's indices does not exist: {exc}") from None
     t = spec.tolerances
     tol = tolerance_set(mech.sources, linear=t["linear"], angular=t["angular"], distribution=t["distribution"],
                         k=t["k"], overrides=t["sources"])

@@ -23,6 +23,8 @@ def convergence_stability(convergence, output=None, index="ST", k=None):
     for m, sub in convergence[(convergence["output"] == output) & (convergence["index"] == index)].groupby(
             "model", sort=False):
         piv = sub.pivot_table(index="N", columns="source", values="value", aggfunc="first").sort_index()
+        if piv.empty:  # no index defined at any N (every pose lost a machine): nothing converges, no row
+            continue
         sizes = list(piv.index)
         kk = k if k is not None else min(3, piv.shape[1])
         orders = [tuple(piv.columns[np.lexsort((np.asarray(piv.columns, dtype=str),

@@ -124,6 +124,24 @@ def _zero_sources(indices: pd.DataFrame | None, model: str) -> list[str]:
 AGREE_TAU = (0.7, 0.3)
 
 
+def _failure_sentence(errors: pd.DataFrame | None, model: str) -> str:
+    """A sentence on the sampled machines of ``model`` that failed to assemble (errors.csv), or ""."""
+    if errors is None or not len(errors) or "n_failed" not in errors:
+        return ""
+    e = errors[errors["model"] == model]
+    nf, n = int(e["n_failed"].sum()), int(e["n_samples"].sum())
+    if not nf:
+        return ""
+    hit = int((e["n_failed"] > 0).sum())
+    where = "every one of its" if hit == len(e) else f"{hit} of its"
+    return (f"On the {model} model {100 * nf / n:.3g} % of the sampled machine evaluations cannot assemble, at "
+            f"{where} {len(e)} workspace poses (errors.csv n_failed): the tolerances carry those machines across a "
+            "singularity or out of their assembly mode. The Monte-Carlo indices and error statistics of a pose with "
+            "a failed machine are undefined (NaN) and left out of every aggregate"
+            + (", so none is defined here" if hit == len(e) else "")
+            + "; smaller tolerances, or a workspace farther from the singularity, give a study that can answer.")
+
+
 def _kendall(a: np.ndarray, b: np.ndarray) -> float:
     from kinsens.compare.ranking import rank_correlation
 
@@ -296,6 +314,11 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
     ref = reference_method(verdict, model)
     out = []
     zero = _zero_sources(indices, model)
+
+    # 0. machines that cannot assemble: first, since they leave the Monte-Carlo figures of their poses undefined
+    failed = _failure_sentence(frames.get("errors"), model)
+    if failed:
+        out.append(failed)
 
     # 1. what dominates, what to tighten
     vrow = _row(verdict, model, ref) if ref else None

@@ -1117,8 +1117,10 @@ def convergence_plot(convergence, output=None, index="ST", k=None, ax=None, gsa=
     """
     output = output or convergence_output(convergence)
     df = convergence[(convergence["output"] == output) & (convergence["index"] == index)]
-    models = list(dict.fromkeys(df["model"]))
     stab = convergence_stability(convergence, output, index, k).set_index("model")
+    models = [m for m in dict.fromkeys(df["model"]) if m in stab.index]  # a model with no defined index: no panel
+    if not models:
+        raise ValueError("convergence_plot: no Sobol index is defined at any N in 'convergence' (every value NaN).")
     fig, axes = _panels(len(models), ax, (min(5.5 * len(models), MAX_WIDTH_IN), 5.2))
     cmap = matplotlib.colormaps.get_cmap("tab20")
     conf = None
@@ -1209,7 +1211,7 @@ def report_figure_jobs(ctx) -> dict:
         jobs["fig_tolerance_stack"] = lambda: stack_plot(f["tolerance_stack"], ctx.spec.spec_mm)
     if "design_review" in f and len(f["design_review"]) and ctx.workspace.is_map:
         jobs["fig_p95_map"] = lambda: p95_map(f["design_review"], ctx.workspace)
-    if "convergence" in f and len(f["convergence"]):
+    if "convergence" in f and np.isfinite(f["convergence"]["value"].to_numpy(dtype=float)).any():
         n_src = f["convergence"]["source"].nunique()
         jobs["fig_convergence"] = lambda: convergence_plot(f["convergence"], k=min(k, n_src) if k else None,
                                                            gsa=f.get("gsa"))

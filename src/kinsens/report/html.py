@@ -803,7 +803,7 @@ def _sec_mc(d: _Doc, ctx) -> None:
                 tab[f"Sobol {idx} ±"] = s["conf"].to_numpy()
         if "Sobol S1" in tab:
             tab["Sobol S1 − linear"] = tab["Sobol S1"] - tab["linear S1"]
-            dmax = float(np.nanmax(np.abs(tab["Sobol S1 − linear"])))
+            dmax = _nanmax(np.abs(tab["Sobol S1 − linear"]))
             inside = int((np.abs(tab["Sobol S1 − linear"]) <= tab["Sobol S1 ±"] + 1e-12).sum())
             txt = (f"largest |Sobol S1 − linear| = {dmax:.3f}; {inside} of {len(tab)} sources lie within the "
                    f"bootstrap half-width (gsa.csv)")
@@ -812,8 +812,8 @@ def _sec_mc(d: _Doc, ctx) -> None:
         if err is not None and len(err[err["model"] == model]):
             e = err[err["model"] == model]
             txt += (f"; the exact error departs from the linear prediction J δP by at most "
-                    f"{100 * float(np.nanmax(e['linearisation_rel'])):.3g} % of its RMS and "
-                    f"{_num(float(np.nanmax(e['linearisation_max_mm'])), 3)} mm at worst (errors.csv "
+                    f"{100 * _nanmax(e['linearisation_rel']):.3g} % of its RMS and "
+                    f"{_num(_nanmax(e['linearisation_max_mm']), 3)} mm at worst (errors.csv "
                     f"linearisation_rel, linearisation_max_mm)")
         d.p(f"<b>{_e(model)}</b>: {_e(txt)}. For a linear map the linear contribution equals Sobol S1 = ST.")
         d.table(tab, "gsa.csv", f"{model}: linearised variance contribution vs Sobol indices of the exact error, "
@@ -826,7 +826,7 @@ def _sec_mc(d: _Doc, ctx) -> None:
                          "poses with failures": int((e["n_failed"] > 0).sum()),
                          "mean error [mm] (mean over poses)": float(e["mean_mm"].mean()),
                          "P95 [mm] (max over poses)": float(e["p95_mm"].max()),
-                         "linearisation_rel (max)": float(np.nanmax(e["linearisation_rel"]))})
+                         "linearisation_rel (max)": _nanmax(e["linearisation_rel"])})
         tab = pd.DataFrame(rows)
         nf = int(tab["failed machines (sum over poses)"].sum())
         d.p(("No sampled machine failed to assemble" if nf == 0 else
@@ -1112,6 +1112,12 @@ def _capability_rows(cap: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _nanmax(values) -> float:
+    """The largest non-NaN value; NaN (no warning) where every value is NaN (every machine of a pose failed)."""
+    a = np.asarray(values, dtype=float)
+    return float(np.nanmax(a)) if (~np.isnan(a)).any() else float("nan")
+
+
 def _sec_convergence(d: _Doc, ctx) -> None:
     f = ctx.frames
     d.h(2, SECTIONS[7], "s8")
@@ -1128,7 +1134,9 @@ def _sec_convergence(d: _Doc, ctx) -> None:
     d.p(f"Workspace-aggregated Sobol indices recomputed on the first N/16 … N/2 rows of the same Saltelli design "
         f"(output <code>{_e(out)}</code>"
         + (", the joint components output is not in convergence.csv" if out == "norm" else "") + ").")
-    items = []
+    items = [f"<li><b>{_e(m)}</b>: no Sobol index is defined at any N (a pose where a machine failed to assemble "
+             "has NaN indices; see the assembly failures above), so there is no ranking to converge.</li>"
+             for m in dict.fromkeys(conv["model"]) if m not in set(stab.get("model", ()))]
     for r in stab.itertuples():
         final = r.N_order_stable == r.N_max
         items.append(f"<li><b>{_e(r.model)}</b>: the top-{r.k} set ({_e(r.topk)}) is unchanged from N = "
