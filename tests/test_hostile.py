@@ -171,6 +171,33 @@ def test_dask_scheduler_on_the_command_line(tmp_path, capsys):
     assert dt < LIMIT_S
 
 
+def test_dask_backend_without_dask_installed_is_refused_up_front(tmp_path, capsys, monkeypatch):
+    """Without dask.distributed, --backend dask (or [run] backend = "dask") is one line naming where it was
+    chosen, before any work and by --dry-run alike; run_study refuses it before it creates the folder."""
+    import importlib.util
+
+    from kinsens._validation import StudyError
+    from kinsens.pipeline import run_study
+    from kinsens.study.spec import load_study
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name in ("distributed", "dask") else real(name, *a))
+    for dry in (False, True):
+        rc, lines, dt, path = _run(tmp_path, capsys, TEXT, "--backend", "dask", dry_run=dry)
+        assert rc == 2 and len(lines) == 1, lines
+        assert lines[0].startswith("kinsens: error: <command line>: [--backend] chooses the dask backend, which "
+                                   "needs dask.distributed"), lines
+        assert dt < 5, dt
+        rc, lines, dt, path = _run(tmp_path, capsys, TEXT.replace("[design]", '[run]\nbackend = "dask"\n\n[design]'),
+                                   dry_run=dry)
+        assert rc == 2 and len(lines) == 1 and lines[0].startswith(f"kinsens: error: {path}: [run] backend chooses "
+                                                                   "the dask backend"), lines
+    with pytest.raises(StudyError, match=r"\[--backend\] chooses the dask backend"):
+        run_study(load_study(path), out=tmp_path / "api", backend="dask")
+    assert not (tmp_path / "api").exists()
+
+
 def test_dask_scheduler_that_never_answers_times_out(tmp_path, capsys, monkeypatch):
     """A filtered port (no RST): the connect times out after the short timeout, not dask's 30 s."""
     from kinsens import cli

@@ -115,6 +115,7 @@ def _cmd_run(args) -> int:
     from kinsens.resources import (
         available_memory,
         cap_n_jobs,
+        check_dask_installed,
         check_memory,
         check_scheduler,
         estimate,
@@ -147,6 +148,11 @@ def _cmd_run(args) -> int:
         if warning:
             _warn(f"{where} {warning}")
         scheduler = args.scheduler or (spec.scheduler if backend == "dask" else None)
+        if backend == "dask" and spec.methods:
+            if args.backend:
+                check_dask_installed()
+            else:
+                check_dask_installed(path=spec.path, section="run", key="backend")
         if backend == "dask" and scheduler and spec.methods:
             if args.scheduler:
                 check_scheduler(scheduler, SCHEDULER_TIMEOUT_S)

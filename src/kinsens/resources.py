@@ -53,6 +53,7 @@ __all__ = [
     "Estimate",
     "available_memory",
     "cap_n_jobs",
+    "check_dask_installed",
     "check_memory",
     "check_scheduler",
     "cpu_count",
@@ -208,6 +209,16 @@ def cap_n_jobs(n_jobs: int, backend: str, *, name: str = "n_jobs") -> tuple[int,
         return cores, (f"{name} = {n_jobs} is more than this machine's {cores} core{plural}; "
                        f"using {cores} workers.")
     return n, None
+
+
+def check_dask_installed(*, path="<command line>", section="--backend", key: str | None = None) -> None:
+    """Raise :class:`StudyError` (naming where the dask backend was chosen) unless dask.distributed can be found:
+    before any work, and by ``--dry-run`` too, not when the Monte-Carlo stage starts."""
+    import importlib.util
+
+    if importlib.util.find_spec("distributed") is None or importlib.util.find_spec("dask") is None:
+        raise StudyError(path, section, "chooses the dask backend, which needs dask.distributed (not installed "
+                         "here): pip install 'kinsens[dask]', or choose loky.", key)
 
 
 def check_scheduler(address: str, timeout_s: float = 3.0, *, path="<command line>", section="--scheduler",
