@@ -52,6 +52,20 @@ def test_resumed_api_run_is_bit_identical_for_another_chunk_size(tmp_path):
     assert not np.allclose(c.frames["gsa"]["value"].to_numpy(), clean.frames["gsa"]["value"].to_numpy())
 
 
+def test_a_run_with_every_range_checkpointed_dispatches_nothing_and_warns_nothing(tmp_path, recwarn):
+    """Every chunk reused (a run killed after its Monte-Carlo): no task is dispatched, and joblib has no
+    unstarted generator to close (it warned '0 tasks which were still being processed ... cancelled')."""
+    p = small_study(tmp_path)
+    ck = tmp_path / "ck"
+    a = kinsens.load_study(p).run(quick=True, n_jobs=2, checkpoint=ck)
+    saved = {f.name: f.stat().st_mtime_ns for f in ck.iterdir()}
+    recwarn.clear()
+    b = kinsens.load_study(p).run(quick=True, n_jobs=2, checkpoint=ck)
+    assert saved and {f.name: f.stat().st_mtime_ns for f in ck.iterdir()} == saved  # every range reused
+    assert not [str(w.message) for w in recwarn if "cancelled" in str(w.message)]
+    assert a.frames["gsa"].equals(b.frames["gsa"])
+
+
 FLAG = FLAGSHIP.replace("grid = [15, 7]", "grid = [7, 4]") + "\n[run]\nchunk_poses = 3\n"
 ENV = {**os.environ, "PYTHONHASHSEED": "0"}
 

@@ -278,8 +278,10 @@ def run_monte_carlo(mech, model, q, tolerances, methods, config: MCConfig, seed,
     with parallel_config(backend=config.backend, n_jobs=config.n_jobs):
         # the default chunks one task each (joblib's auto-batching would send two chunks shorter than 0.2 s
         # together, e.g. the halves of the last round); an explicit chunk_poses may be small: auto-batched. The
-        # tasks are dispatched from here on
-        results = Parallel(return_as="generator", batch_size=1 if n_chunks is not None else "auto")(tasks)
+        # tasks are dispatched from here on; none when every chunk was reused from the checkpoints (a generator
+        # never started would be closed unfinished, and joblib warns of its "0 tasks cancelled")
+        results = Parallel(return_as="generator", batch_size=1 if n_chunks is not None else "auto")(tasks) \
+            if todo else iter(())
         # the parent's own work while the workers compute (about 50 ms: scipy builds a distribution per source)
         contrib, lin_var = linear_contributions(J, tolerances.std)
         for c, part in zip(todo, results):
