@@ -209,3 +209,25 @@ def test_orientation_spec_is_named_when_it_is_what_fails():
     out = " ".join(decision_sentences(f, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10, spec_mm=0.05,
                                       spec_arcsec=30.0))
     assert "reaches 25 arcsec" in out and "not position" not in out
+
+
+def test_group_sentences_count_the_vital_set_as_vital_sets_csv_does():
+    """Tied Sobol ST scores enter the dominant set together, as in vital_sets.csv's share rule: with ST 0.5, 0.2,
+    0.2, 0.1 and share 0.6 the set is a, b and c (b and c tied), not a and b by a plain running sum."""
+    import pandas as pd
+
+    from kinsens.compare.decision import group_sentences
+    from kinsens.compare.ranking import vital_members
+
+    src = ["a", "b", "c", "d"]
+    st = [0.5, 0.2, 0.2, 0.1]
+    gsa = pd.DataFrame({"model": "closed-loop", "method": "sobol", "index": "ST", "aggregation": "gamboa",
+                        "poses": "workspace", "output": "xz", "source": src, "value": st, "conf": 0.0})
+    ranking = pd.DataFrame({"model": "closed-loop", "method": "G_norm", "group": "linear", "source": src,
+                            "score": [4.0, 3.0, 2.0, 1.0], "conf": 0.0})
+    s = group_sentences({"gsa": gsa, "ranking": ranking}, [("position", "xz", "norm")], "closed-loop", share=0.6)
+    assert "3 of 4 sources hold 90 % of its summed Sobol ST" in s[0], s
+    ranked = pd.DataFrame({"model": "closed-loop", "method": "sobol_ST", "source": src, "score": st, "conf": 0.0,
+                           "group": "linear"})
+    members = vital_members(ranked, ["a"], share=0.6)
+    assert sorted(members.loc[members["in_set"].astype(bool), "source"]) == ["a", "b", "c"]

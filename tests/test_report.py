@@ -793,3 +793,23 @@ def test_index_bars_give_every_source_label_its_room(n_src, dirs, grid):
     w_in = fig.get_figwidth() * shown[0].get_position().width
     assert w_in / n_src >= 0.14  # inches of axis per source label (9 pt text is ~0.13 in tall)
     assert [t.get_text() for t in shown[0].get_xticklabels()] == [f"s{j}" for j in range(n_src)]
+
+
+def test_verdict_sentence_tells_claimed_from_unclaimed_unresolved_sources():
+    """verdict.csv's unresolved column holds claimed and unclaimed sources: the sentence names them apart, and a
+    'partial' with every claimed source confirmed says why (the set holds more)."""
+    from types import SimpleNamespace
+
+    from kinsens.report.html import _verdict_sentence
+
+    ctx = SimpleNamespace(vital_mask=[True, True, False, False, False],
+                          mechanism=SimpleNamespace(source_names=["a", "b", "c", "d", "e"]), frames={})
+    row = SimpleNamespace(confirmed="a,b", refuted="", unresolved="c,d", added="e", n_confirmed=2, k=2,
+                          rule="unit_group_top_k", status="partial")
+    s = _verdict_sentence(row, ctx, "closed-loop", "G_norm")
+    assert s == ("confirmed 2 of 2 claimed (a, b); unresolved, not claimed, c, d; added e — partial (the vital "
+                 "set holds more than the claimed set)"), s
+    row = SimpleNamespace(confirmed="a", refuted="", unresolved="b,c", added="", n_confirmed=1, k=2,
+                          rule="unit_group_top_k", status="unresolved")
+    assert _verdict_sentence(row, ctx, "closed-loop", "G_norm") == (
+        "confirmed 1 of 2 claimed (a); unresolved b; unresolved, not claimed, c — unresolved")

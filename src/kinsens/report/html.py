@@ -514,10 +514,18 @@ def _verdict_sentence(row, ctx=None, model=None, method=None) -> str:
         return _list(f"{n} ({100 * shares[n]:.2g} %)" if n in shares and np.isfinite(shares[n]) else n
                      for n in names)
 
+    claimed = set(_claimed(ctx)) if ctx is not None else None
     parts = [f"confirmed {int(row.n_confirmed)} of {int(row.k)} claimed ({named(conf) if conf else 'none'})"]
     if ref:
         parts.append(f"refuted {named(ref)}")
-    if unres:
+    if unres and claimed is not None:  # verdict.csv's unresolved holds claimed and unclaimed sources alike
+        mine = [n for n in unres if n in claimed]
+        others = [n for n in unres if n not in claimed]
+        if mine:
+            parts.append(f"unresolved {named(mine)}")
+        if others:
+            parts.append(f"unresolved, not claimed, {named(others)}")
+    elif unres:
         parts.append(f"unresolved {named(unres)}")
     if add:
         parts.append(f"added {named(add)}")
@@ -526,7 +534,10 @@ def _verdict_sentence(row, ctx=None, model=None, method=None) -> str:
         how = _vital_set_text(ctx, model, method, row)
         if how:
             s += f"; {how}"
-    return s + f" — {row.status}"
+    why = ""
+    if row.status == "partial" and int(row.n_confirmed) == int(row.k):  # every claimed source is in
+        why = " (the vital set holds more than the claimed set)"
+    return s + f" — {row.status}{why}"
 
 
 def _verdict_rows(ctx, model: str):
