@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
 from kinsens.mechanisms import MECHANISMS, SingularPoseError, UnreachableError
 from kinsens.mechanisms.rpr3 import RPR3
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -223,3 +227,25 @@ def test_machines_that_cannot_assemble_at_every_pose_are_said_first(tmp_path, re
     assert "fig_convergence.png" not in {p.name for p in (tmp_path / "o").iterdir()}
     assert "no Sobol index is defined at any N" in (tmp_path / "o" / "report.html").read_text(encoding="utf-8")
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in recwarn]
+
+
+def test_the_angular_tolerance_key_applies_only_where_there_are_angular_sources(tmp_path):
+    """The 3-RPR has linear sources only: [tolerances] angular may be left out (or 0); a non-zero value is
+    refused, naming the key and the sources, instead of being ignored. PAR2 (angular sources) still needs it."""
+    from kinsens._validation import StudyError
+    from kinsens.study.spec import load_study
+
+    base = _NEAR_SINGULAR.format(phi=5.0)
+    study = tmp_path / "s.toml"
+    for extra in ("", "angular = 0.0\n"):
+        study.write_text(base.replace("angular = 0.0\n", extra))
+        assert load_study(study).tolerances["angular"] == 0.0
+    study.write_text(base.replace("angular = 0.0", "angular = 0.1"))
+    with pytest.raises(StudyError, match=r"\[tolerances\] angular does not apply: '3-rpr' has no angular source "
+                                         r"\(its sources: a1x, .*\); remove the key or set it to 0\. Got 0\.1"):
+        load_study(study)
+    par2 = tmp_path / "p.toml"
+    text = (ROOT / "studies" / "par2_paper.toml").read_text()
+    par2.write_text("\n".join(ln for ln in text.splitlines() if not ln.startswith("angular")))
+    with pytest.raises(StudyError, match=r"\[tolerances\] missing required key 'angular'"):
+        load_study(par2)

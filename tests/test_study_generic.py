@@ -23,7 +23,6 @@ rz = [-5.0, 5.0]
 grid = [3, 2]
 [tolerances]
 linear = 0.01
-angular = 0.01
 [analysis]
 methods = ["sobol"]
 samples = 64

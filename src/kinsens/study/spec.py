@@ -853,10 +853,15 @@ def _tolerances(to: _Section, mech, kind: str, path) -> dict:
         if key not in names:
             raise src.err(key, f"unknown source of '{kind}'. Allowed: {', '.join(names)}.")
         check_tol(src, key, groups[key])
-    for key in ("linear", "angular"):
-        if not to.has(key):
+    present = {s.group for s in mech.sources}
+    for key in ("linear", "angular"):  # required where the mechanism has sources of that group
+        if key in present and not to.has(key):
             raise StudyError(path, "tolerances", f"missing required key '{key}'.")
-    linear, angular = check_tol(to, "linear", "linear"), check_tol(to, "angular", "angular")
+    linear, angular = (check_tol(to, key, key) if to.has(key) else 0.0 for key in ("linear", "angular"))
+    for key, v in (("linear", linear), ("angular", angular)):
+        if key not in present and v != 0.0:
+            raise to.err(key, f"does not apply: '{kind}' has no {key} source (its sources: {', '.join(names)}); "
+                         f"remove the key or set it to 0. Got {_show(to.t[key])} instead.")
     distribution = to.get("distribution", "uniform", kind="str", allowed=list(DISTRIBUTIONS))
     if to.has("k") and distribution not in ("normal", "truncnorm"):
         raise to.err("k", f"applies to distribution = \"normal\" or \"truncnorm\" only (t = kσ); this study's "
