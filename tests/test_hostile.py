@@ -304,6 +304,24 @@ def test_dry_run_prints_the_estimate_and_writes_nothing(tmp_path, capsys):
         assert what in out, out
 
 
+def test_the_estimate_chunks_the_poses_as_the_driver_does(tmp_path):
+    """Without [run] chunk_poses the driver shares the poses out in balanced chunks, their number a multiple of
+    the workers: 45 poses of 57,760 rows (at most 18 per chunk) make 3 chunks of 15 in one process, 4 chunks of at
+    most 12 for two workers; the estimate (and --dry-run) sizes the same chunks (it said 18: the memory bound)."""
+    import dataclasses
+
+    from kinsens.resources import estimate
+    from kinsens.study.spec import load_study
+
+    study = tmp_path / "s.toml"
+    study.write_text((ROOT / "studies" / "par2_paper.toml").read_text().replace("grid = [15, 7]", "grid = [9, 5]"))
+    spec = load_study(study)
+    assert estimate(spec, measure=False, n_jobs=1).chunk_poses == 15
+    assert estimate(spec, measure=False, n_jobs=2, backend="loky").chunk_poses == 12
+    assert estimate(spec, measure=False, n_jobs=2, backend="sequential").chunk_poses == 15
+    assert estimate(dataclasses.replace(spec, chunk_poses=7), measure=False, n_jobs=2).chunk_poses == 7
+
+
 def test_estimate_counts_and_memory_terms():
     from kinsens.resources import estimate
     from kinsens.study.spec import load_study

@@ -10,8 +10,9 @@ way the Monte-Carlo driver will run it (``montecarlo/driver.py`` and
   ``max(N, 65) D``; delta ``N``) -- an upper bound, since a process keeps only
   the Saltelli design's scaled base matrices (``2 N D``) and the parent none
   when workers run the chunks (``kinsens.montecarlo.designs``);
-* poses are evaluated in chunks of ``chunk_poses`` (default at most ``2^20 // rows``,
-  at least 1) poses; a chunk holds the errors ``(n_outputs, P, rows)``, the
+* poses are evaluated in chunks of ``chunk_poses`` (default the driver's
+  balanced chunks: at most ``2^20 // rows`` poses, at least 1, as many chunks
+  as a multiple of the workers); a chunk holds the errors ``(n_outputs, P, rows)``, the
   outputs with the norm ``(n_outputs + 1, P, rows)``, the linearised errors and
   their difference, and the masked copy handed to the Sobol estimator -- about
   ``5 n_outputs + 4`` arrays of ``P × rows`` float64 at its peak, per worker;
@@ -64,7 +65,6 @@ __all__ = [
 ]
 
 LOCAL_BACKENDS = ("loky", "threading", "sequential")
-_CHUNK_FLOATS = 2**20  # driver.py CHUNK_FLOATS: chunk_poses <= max(1, 2**20 // rows)
 _QUICK = {"samples": 256, "bootstrap": 20, "trajectories": 8, "mc_samples": 512}  # pipeline.mc_config(quick=True)
 #: seconds per call of the analyses on the reference machine (2 cores, 2026), D = 12 sources: Morris is kinsens'
 #: multi-output estimator (``kinsens bench``, case morris: 0.04 ms per output at T = 32, R = 100, D = 12; SALib's
@@ -464,10 +464,14 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
     design_n = mc if methods else 0
     f8 = 8
 
-    def chunk(rows, n):
+    def chunk(rows, n):  # the driver's chunk size: [run] chunk_poses, else its balanced chunks
         if not rows or not n:
             return 0
-        return min(n, spec.chunk_poses or max(1, _CHUNK_FLOATS // rows))
+        if spec.chunk_poses:
+            return min(n, spec.chunk_poses)
+        from kinsens.montecarlo.driver import balanced_chunks
+
+        return -(-n // balanced_chunks(n, rows, 1 if backend == "sequential" else n_workers))
 
     P_ws, P_pt = chunk(rows_ws, n_ws), chunk(rows_pt, n_pts)
     parts: dict = {}
