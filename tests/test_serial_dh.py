@@ -223,3 +223,24 @@ def test_bad_inputs():
         p.perturbed_position("chain-sum", np.zeros((1, 3)), np.zeros((1, 10)))
     with pytest.raises(ValueError, match="The 'model' parameter of SerialDH.perturbed_position must be one of"):
         p.perturbed_position("exact", np.zeros((1, 3)), np.zeros((1, 12)))
+
+
+def test_poses_csv_sets_a_reported_pose_on_the_arm_again():
+    """poses.csv of a joint-space study: its joint columns (deg), put back through the arm's forward kinematics,
+    give its task columns (the tool position the other CSVs report for that label), for every workspace pose and
+    representative point."""
+    from pathlib import Path
+
+    from kinsens.pipeline import prepare
+    from kinsens.study.spec import load_study
+
+    ctx = prepare(load_study(Path(__file__).resolve().parents[1] / "studies" / "puma560.toml"))
+    f, mech = ctx.frames["poses"], ctx.mechanism
+    assert list(f["pose"]) == list(ctx.workspace.labels) + list(ctx.points.labels)
+    assert list(f["set"].unique()) == ["workspace", "points"]
+    qcols = [f"q_{j}_deg" for j in mech.joint_names]
+    assert [c for c in f.columns if c.startswith("q_")] == qcols
+    q = np.radians(f[qcols].to_numpy(dtype=float))
+    pos, ok = mech.perturbed_position("chain-sum", q, np.zeros((1, mech.n_sources)))
+    assert ok.all()
+    np.testing.assert_allclose(pos[:, :, 0].T, f[["x_mm", "y_mm", "z_mm"]].to_numpy(dtype=float), rtol=0, atol=1e-9)

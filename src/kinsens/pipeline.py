@@ -253,7 +253,29 @@ def prepare(spec) -> StudyResult:
                         k=t["k"], overrides=t["sources"])
     if not tol.active.any():
         raise StudyError(spec.path, "tolerances", "every tolerance is zero: there is nothing to analyse.")
-    return StudyResult(spec, mech, ws, points, tol)
+    ctx = StudyResult(spec, mech, ws, points, tol)
+    ctx.frames["poses"] = poses_frame(mech, ws, points)
+    return ctx
+
+
+def poses_frame(mech, ws, points) -> pd.DataFrame:
+    """poses.csv: every workspace pose and representative point, by label, with its task coordinates and, for a
+    mechanism posed in joint space (a serial arm), its joint values (revolute in deg, prismatic in mm), the pose
+    to set on the machine to find a reported pose again."""
+    rows = []
+    cols = mech.task_columns()
+    units = getattr(mech, "joint_units", None) if not mech.task_space else None
+    for name, s in (("workspace", ws), ("points", points)):
+        f = pd.DataFrame({"set": name, "pose": list(s.labels)})
+        P = np.asarray(s.points, dtype=float)
+        for j, (c, k) in enumerate(cols):
+            f[c] = P[:, j] * k
+        if units is not None:
+            Q = np.asarray(s.q, dtype=float)
+            for j, (joint, u) in enumerate(zip(mech.joint_names, units)):
+                f[f"q_{joint}_deg" if u == "rad" else f"q_{joint}_mm"] = np.degrees(Q[:, j]) if u == "rad" else Q[:, j]
+        rows.append(f)
+    return pd.concat(rows, ignore_index=True)
 
 
 def _deterministic(ctx: StudyResult) -> None:

@@ -462,6 +462,11 @@ class JointSpaceMechanism(Mechanism):
         """Joint limits, shape (n_joints, 2): ``(lo, hi)`` in rad or mm."""
         return self._limits.copy()
 
+    @property
+    def joint_units(self) -> tuple[str, ...]:
+        """Internal unit of every joint, "rad" (revolute) or "mm" (prismatic)."""
+        return tuple(self._joint_units)
+
     def sample_poses(self, n, seed=None) -> np.ndarray:
         """Uniform random poses within the joint limits.
 
