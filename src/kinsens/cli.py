@@ -148,11 +148,7 @@ def _cmd_run(args) -> int:
         if warning:
             _warn(f"{where} {warning}")
         scheduler = args.scheduler or (spec.scheduler if backend == "dask" else None)
-        if backend == "dask" and spec.methods:
-            if args.backend:
-                check_dask_installed()
-            else:
-                check_dask_installed(path=spec.path, section="run", key="backend")
+        check_dask_installed(spec, args.backend)
         if backend == "dask" and scheduler and spec.methods:
             if args.scheduler:
                 check_scheduler(scheduler, SCHEDULER_TIMEOUT_S)

@@ -737,11 +737,7 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
 
     t0 = time.perf_counter()
     cfg = mc_config(spec, n_jobs=n_jobs, backend=backend, samples=samples, quick=quick, progress=not quiet)
-    if cfg.backend == "dask" and spec.methods:  # before any work, not when the Monte-Carlo starts
-        if backend:
-            check_dask_installed()
-        else:
-            check_dask_installed(path=spec.path, section="run", key="backend")
+    check_dask_installed(spec, backend)  # before any work, not when the Monte-Carlo starts
     est = estimate(spec, samples=samples, quick=quick, n_jobs=cfg.n_jobs, backend=cfg.backend,
                    scheduler=scheduler, measure=False, figures=figures)
     check_memory(est, available_memory(), spec.path)  # refused up front, with the estimate and the keys

@@ -211,14 +211,18 @@ def cap_n_jobs(n_jobs: int, backend: str, *, name: str = "n_jobs") -> tuple[int,
     return n, None
 
 
-def check_dask_installed(*, path="<command line>", section="--backend", key: str | None = None) -> None:
-    """Raise :class:`StudyError` (naming where the dask backend was chosen) unless dask.distributed can be found:
-    before any work, and by ``--dry-run`` too, not when the Monte-Carlo stage starts."""
+def check_dask_installed(spec, backend: str | None = None) -> None:
+    """Raise :class:`StudyError` if ``spec`` runs a Monte-Carlo on the dask backend (``backend``, the command
+    line's or run_study's override, else the study's ``[run] backend``) and dask.distributed cannot be found,
+    naming where the backend was chosen: before any work, and by ``--dry-run`` too."""
     import importlib.util
 
+    if (backend or spec.backend) != "dask" or not spec.methods:
+        return
     if importlib.util.find_spec("distributed") is None or importlib.util.find_spec("dask") is None:
-        raise StudyError(path, section, "chooses the dask backend, which needs dask.distributed (not installed "
-                         "here): pip install 'kinsens[dask]', or choose loky.", key)
+        where = ("<command line>", "--backend", None) if backend else (spec.path, "run", "backend")
+        raise StudyError(where[0], where[1], "chooses the dask backend, which needs dask.distributed (not "
+                         "installed here): pip install 'kinsens[dask]', or choose loky.", where[2])
 
 
 def check_scheduler(address: str, timeout_s: float = 3.0, *, path="<command line>", section="--scheduler",
