@@ -572,3 +572,25 @@ def test_rows_of_tolerance_ties_follow_names_not_the_last_bits():
         out = rank_scores(f)
         assert list(out["source"]) == ["La1", "Lb1", "D1", "d1"]
         assert list(out["rank"]) == [1, 1, 3, 4] and out["tied"].tolist() == [True, True, False, False]
+
+
+def test_share_set_is_vital_members_in_set():
+    """share_set (the answer's dominant sources) is the share rule's nominal set of vital_members, ties and
+    NaN included, on random scores with tied groups."""
+    import pandas as pd
+
+    from kinsens.compare.ranking import share_set, vital_members
+
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        n = int(rng.integers(3, 12))
+        score = rng.choice([0.5, 0.2, 0.2, 0.1, 0.05, 0.0], size=n) * rng.choice([1.0, 3.0]) + \
+            (rng.random(n) * 1e-3 if trial % 3 == 0 else 0.0)
+        if trial % 5 == 0:
+            score[0] = np.nan
+        names = [f"s{i:02d}" for i in range(n)]
+        share = float(rng.choice([0.5, 0.8, 0.9, 1.0]))
+        ranked = pd.DataFrame({"model": "m", "method": "sobol_ST", "source": names, "score": score, "conf": 0.0,
+                               "group": "linear"})
+        members = vital_members(ranked, [names[1]], share=share).set_index("source").loc[names]
+        assert np.array_equal(share_set(score, share, names), members["in_set"].astype(bool).to_numpy()), trial

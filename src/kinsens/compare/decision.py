@@ -211,13 +211,10 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
         total = float(order.sum())
         if total <= 0:
             continue
-        # the vital set's rule (vital_sets.csv, the share rule): whole groups of tied scores, by decreasing ST,
-        # a group in while those above it hold less than `share` (a prefix of `order`: tied scores are adjacent)
-        from kinsens.compare.ranking import _rank_arrays
+        # the vital set's rule (vital_sets.csv): whole groups of tied scores, a prefix of `order`
+        from kinsens.compare.ranking import share_set
 
-        v = order.to_numpy()
-        rank = _rank_arrays(v, np.zeros_like(v), list(order.index))["rank"]
-        n_in = int(sum(v[rank < rank[i]].sum() < share * total - 1e-12 * total for i in range(len(v))))
+        n_in = int(share_set(order.to_numpy(), share, list(order.index)).sum())
         top = order.head(n_in)
         what = "position" if name == "position" else "orientation"
         if not dominant:

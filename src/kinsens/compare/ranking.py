@@ -73,6 +73,7 @@ __all__ = [
     "agreement",
     "verdict",
     "vital_members",
+    "share_set",
     "verdict_from_members",
     "auto_vital",
     "VERDICT_WORDS",
@@ -606,6 +607,20 @@ def _members_top_k(r: dict, score: np.ndarray, k: int) -> tuple[np.ndarray, np.n
     sure = finite & (r["rank_worst"] <= k)
     possible = finite & (r["rank_best"] <= k)
     return in_set, sure, possible
+
+
+def share_set(score, share: float, names=None) -> np.ndarray:
+    """The nominal vital set of the share rule (:func:`vital_members`, ``in_set``) of the scores ``score``, as a
+    boolean mask: whole groups of tied scores (within the ranking tolerance), by decreasing score, a source in
+    while the sources ranked above it hold less than ``share`` of the total (NaN and negative scores count 0)."""
+    score = np.asarray(score, dtype=float)
+    rank = _rank_arrays(score, np.zeros_like(score), names)["rank"]
+    s = np.where(np.isnan(score), 0.0, np.clip(score, 0.0, None))
+    total = s.sum()
+    eps = 1e-12 * max(total, 1e-300)
+    finite = ~np.isnan(score)
+    return np.array([bool(finite[i] and total > 0 and s[finite & (rank < rank[i])].sum() < share * total - eps)
+                     for i in range(score.size)], dtype=bool)
 
 
 def _members_share(r: dict, score: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
