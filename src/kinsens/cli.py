@@ -86,13 +86,14 @@ def _parser() -> argparse.ArgumentParser:
 
 def _cmd_list() -> int:
     from kinsens.mechanisms import MECHANISMS, MODELS
-    from kinsens.study.spec import METHODS
+    from kinsens.study.spec import METHODS, mechanism_keys
 
     for key in sorted(MECHANISMS):
         cls = MECHANISMS[key]
         doc = (cls.__doc__ or "").strip()
         print(f"{key}: {doc.splitlines()[0] if doc else cls.__name__}")
         print(f"  models: {', '.join(cls.models)}")
+        print(f"  [mechanism] keys: type = \"{key}\", {', '.join(mechanism_keys(key)) or 'no other'}")
         for mech in cls.examples():
             print(f"  example {mech.describe()}")
             groups = "; ".join(f"{g.name} ({g.unit}): {', '.join(g.outputs)}" for g in mech.output_groups)

@@ -347,12 +347,17 @@ def _check_geometry(mech, kind, path, table):
                                  f"must be {what}.", key)
 
 
+def mechanism_keys(kind: str) -> list[str]:
+    """The geometry keys a ``[mechanism]`` table of type ``kind`` may give (besides ``type``): the parameters of
+    the registered mechanism's constructor."""
+    sig = inspect.signature(MECHANISMS[kind])
+    return [p.name for p in sig.parameters.values() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+
+
 def build_mechanism(kind: str, kwargs: dict, path="<study>"):
     """Instantiate a registered mechanism, turning bad keys into StudyError."""
-    cls = MECHANISMS[kind]
-    factory = cls
-    sig = inspect.signature(factory)
-    allowed = [p.name for p in sig.parameters.values() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    factory = MECHANISMS[kind]
+    allowed = mechanism_keys(kind)
     for key in kwargs:
         if key not in allowed:
             raise StudyError(path, "mechanism",
