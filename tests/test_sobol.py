@@ -479,3 +479,31 @@ def test_the_kept_bootstrap_plan_is_freed_with_its_index():
     del r
     gc.collect()
     assert not sobol._PLAN
+
+
+def test_the_bootstrap_over_a_scrambled_sobol_design_is_conservative():
+    """docs/theory.md §4: the row bootstrap treats the Saltelli rows as independent; over 20 scrambles of the
+    design the estimates of PAR2's larger indices vary less than the bootstrap says (median ratio of the bootstrap
+    standard deviation to the scramble-to-scramble one: ~3 at N = 2048; asserted above 1.5)."""
+    from SALib.sample import sobol as sobol_sample
+
+    from kinsens.mechanisms import PAR2
+    from kinsens.study.tolerances import tolerance_set
+
+    m = PAR2()
+    tol = tolerance_set(m.sources, linear=0.1, angular=0.1)
+    q = m.inverse(np.array([[0.0, 560.0], [100.0, 600.0]]))
+    D = int(tol.active.sum())
+    ests, sds = [], []
+    for seed in range(1, 21):
+        X = tol.expand(sobol_sample.sample(tol.salib_problem(), 2048, calc_second_order=False, scramble=True,
+                                           seed=seed))
+        e, ok = m.error("closed-loop", q, X)
+        assert ok.all()
+        est = saltelli_indices(np.hypot(e[0], e[1]), D, seed=seed, num_resamples=100)
+        ests.append(np.concatenate([est.S1.ravel(), est.ST.ravel()]))
+        sds.append(np.concatenate([est.S1_conf.ravel(), est.ST_conf.ravel()]) / 1.959963984540054)
+    ests, sds = np.array(ests), np.array(sds)
+    big = ests.mean(axis=0) > 0.01
+    ratio = sds.mean(axis=0)[big] / ests.std(axis=0, ddof=1)[big]
+    assert big.sum() >= 10 and np.median(ratio) > 1.5, (big.sum(), np.median(ratio))
