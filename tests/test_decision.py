@@ -231,3 +231,40 @@ def test_group_sentences_count_the_vital_set_as_vital_sets_csv_does():
                            "group": "linear"})
     members = vital_members(ranked, ["a"], share=0.6)
     assert sorted(members.loc[members["in_set"].astype(bool), "source"]) == ["a", "b", "c"]
+
+
+def test_the_answer_says_first_where_the_first_order_model_breaks_down_and_which_machines_fail():
+    """errors.csv's linearisation_rel at 1 % or more (the committed studies stay below 0.1 %) and machines that
+    cannot assemble open the answer, naming the pose and counting the poses."""
+    f = _frames(ST, G)
+    base = decision_sentences(f, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10)
+    errors = pd.DataFrame({"model": "closed-loop", "pose": ["p1", "p2", "p3"], "n_samples": 100,
+                           "n_failed": [0, 0, 0], "linearisation_rel": [0.002, 0.009, 0.0099]})
+    assert decision_sentences({**f, "errors": errors}, ["chain-sum", "closed-loop"], CLAIMED,
+                              reduce_factor=10) == base  # below 1 %: nothing added
+    errors["linearisation_rel"] = [0.002, 0.043, 0.011]
+    errors["n_failed"] = [0, 3, 0]
+    out = decision_sentences({**f, "errors": errors}, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10)
+    assert out[2:] == base
+    assert out[0].startswith("On the closed-loop model 1 % of the sampled machine evaluations cannot assemble, at "
+                             "1 of its 3 workspace poses (errors.csv n_failed)"), out[0]
+    assert out[1].startswith("On the closed-loop model the exact error departs from the first-order prediction "
+                             "J δP by up to 4.3 % of its RMS (at pose p2; 2 of 3 poses at 1 % or more;"), out[1]
+
+
+def test_a_claim_whose_every_source_is_confirmed_survives_even_if_the_set_holds_more():
+    """status 'partial' with every claimed source confirmed: the claim survives and is short of the set (it said
+    'survives only in part' above 'confirmed: <every claimed source>')."""
+    st = [0.002, 0.30, 0.30, 0.0, 0.002, 0.30, 0.08, 0.0]  # Lb1, Lb2 and phi11 hold 90 %: phi11 is added
+    f = _frames(st, G)
+    claimed = ["Lb1", "Lb2"]
+    f["verdict"] = vital_verdict(rankings(pd.DataFrame(
+        [("closed-loop", "sobol_ST", s, v, 0.002) for s, v in zip(SOURCES, st)],
+        columns=["model", "method", "source", "score", "conf"]), GROUPS), claimed, GROUPS)
+    row = f["verdict"].query("model == 'closed-loop' and method == 'sobol_ST'").iloc[0]
+    assert row["status"] == "partial" and row["n_confirmed"] == 2 and row["added"] == "phi11", row.to_dict()
+    f.pop("vital_sets")
+    text = " ".join(decision_sentences(f, ["closed-loop"], claimed, reduce_factor=10))
+    assert ("The claimed vital set (Lb1 and Lb2) survives on the exact machine (closed-loop model): by the total "
+            "Sobol index (ST) of the exact error, confirmed: Lb1 and Lb2; but it is not the whole vital set, which "
+            "also holds phi11 (added) (verdict.csv)") in text, text

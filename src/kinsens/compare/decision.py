@@ -142,6 +142,28 @@ def _failure_sentence(errors: pd.DataFrame | None, model: str) -> str:
             + "; smaller tolerances, or a workspace farther from the singularity, give a study that can answer.")
 
 
+#: the exact error departing from the first-order prediction J dP by this share of its RMS (errors.csv
+#: linearisation_rel) at some pose is said in the answer; the committed studies stay below 0.1 %
+NONLINEAR_REL = 0.01
+
+
+def _linearity_sentence(errors: pd.DataFrame | None, model: str) -> str:
+    """A sentence where the exact error of ``model`` departs from J dP by NONLINEAR_REL of its RMS or more, or ""."""
+    if errors is None or not len(errors) or "linearisation_rel" not in errors:
+        return ""
+    e = errors[errors["model"] == model]
+    rel = e["linearisation_rel"].to_numpy(dtype=float)
+    if not np.isfinite(rel).any() or np.nanmax(rel) < NONLINEAR_REL:
+        return ""
+    i = int(np.nanargmax(rel))
+    n_over = int((rel >= NONLINEAR_REL).sum())
+    return (f"On the {model} model the exact error departs from the first-order prediction J δP by up to "
+            f"{100 * rel[i]:.3g} % of its RMS (at pose {e['pose'].iloc[i]}; {n_over} of {len(e)} poses at "
+            f"{100 * NONLINEAR_REL:g} % or more; errors.csv linearisation_rel): the machine is near a singularity "
+            "there, or its tolerances are large, so the first-order indices (the paper's G and VG, the linear "
+            "shares) describe it only roughly, and the Monte-Carlo indices of the exact error are the ones to read.")
+
+
 def _kendall(a: np.ndarray, b: np.ndarray) -> float:
     from kinsens.compare.ranking import rank_correlation
 
@@ -319,9 +341,9 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
     zero = _zero_sources(indices, model)
 
     # 0. machines that cannot assemble: first, since they leave the Monte-Carlo figures of their poses undefined
-    failed = _failure_sentence(frames.get("errors"), model)
-    if failed:
-        out.append(failed)
+    for said in (_failure_sentence(frames.get("errors"), model), _linearity_sentence(frames.get("errors"), model)):
+        if said:
+            out.append(said)
 
     # 1. what dominates, what to tighten
     vrow = _row(verdict, model, ref) if ref else None
@@ -380,6 +402,11 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
         claimed_unres = [c for c in unres if c in claimed]
         if claimed_unres:
             bits.append(f"unresolved: {_list(claimed_unres)}")
+        added = _names(vrow["added"])
+        if vrow["status"] == "partial" and len(conf) == len(claimed) and added:
+            # every claimed source is in: the claim is short of the vital set, not wrong about its members
+            fate = "survives"
+            bits.append(f"but it is not the whole vital set, which also holds {_short(added)} (added)")
         s = (f"The claimed vital set ({_list(claimed)}) {fate} on {where}: by the {METHOD_WORDS.get(ref, ref)}, "
              f"{'; '.join(bits)} (verdict.csv)")
         paper = [(m, _row(verdict, PAPER_MODEL, m)) for m in PAPER_METHODS]
