@@ -268,3 +268,23 @@ def test_a_claim_whose_every_source_is_confirmed_survives_even_if_the_set_holds_
     assert ("The claimed vital set (Lb1 and Lb2) survives on the exact machine (closed-loop model): by the total "
             "Sobol index (ST) of the exact error, confirmed: Lb1 and Lb2; but it is not the whole vital set, which "
             "also holds phi11 (added) (verdict.csv)") in text, text
+
+
+def test_the_answer_says_when_the_error_norm_gives_another_verdict():
+    """sobol_ST (the joint components target) and sobol_ST_norm (the error norm, what a spec bounds) can judge the
+    claimed sources differently (the flagship: Lb1, Lb2 refuted by one, confirmed by the other): the answer says so;
+    nothing is added where they agree."""
+    f = _frames(ST, G)
+    text = " ".join(decision_sentences(f, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10))
+    assert "Judged instead" not in text  # no sobol_ST_norm row
+    v = f["verdict"]
+    row = v[(v["model"] == "closed-loop") & (v["method"] == "sobol_ST")].copy()
+    same = row.assign(method="sobol_ST_norm")
+    f2 = {**f, "verdict": pd.concat([v, same], ignore_index=True)}
+    assert "Judged instead" not in " ".join(decision_sentences(f2, ["chain-sum", "closed-loop"], CLAIMED,
+                                                                reduce_factor=10))
+    other = same.assign(confirmed="Lb1,Lb2", refuted="phi21,phi22", status="partial")
+    f3 = {**f, "verdict": pd.concat([v, other], ignore_index=True)}
+    text = " ".join(decision_sentences(f3, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10))
+    assert ("Judged instead by the total Sobol index (ST) of the exact error norm (sobol_ST_norm), the claimed "
+            "sources come out otherwise: confirmed Lb1 and Lb2; refuted phi21 and phi22 (verdict.csv)") in text, text

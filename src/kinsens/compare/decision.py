@@ -305,6 +305,25 @@ def _rules_differ(frames: dict, verdict: pd.DataFrame, model: str, ref: str, cla
             f"the study's tolerances, where {_list(both)} hold {each} (vital_sets.csv)")
 
 
+def _target_differs(verdict: pd.DataFrame, model: str, ref: str, claimed) -> str:
+    """A sentence where the Sobol ST of the error norm (the quantity a spec bounds) gives another verdict on the
+    claimed sources than the reference method's joint components target, or ""."""
+    alt = "sobol_ST_norm"
+    if ref != "sobol_ST":
+        return ""
+    a, b = _row(verdict, model, ref), _row(verdict, model, alt)
+    if a is None or b is None:
+        return ""
+    by = {w: (set(_names(a[w])) & set(claimed), set(_names(b[w])) & set(claimed))
+          for w in ("confirmed", "refuted", "unresolved")}
+    if all(x == y for x, y in by.values()):
+        return ""
+    bits = [f"{w} {_list(sorted(y))}" for w, (x, y) in by.items() if y]
+    return (f"Judged instead by the {METHOD_WORDS[alt]} ({alt}), the claimed "
+            f"sources come out otherwise: {'; '.join(bits)} (verdict.csv): the joint target weighs the variance of "
+            "each error component, the norm the size of the error, which is what an accuracy spec bounds.")
+
+
 def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, spec_mm: float | None = None,
                        reduced_run: bool = False, samples: int | None = None,
                        mc_design_samples: int | None = None, spec_arcsec: float | None = None) -> list[str]:
@@ -418,6 +437,9 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
                   + "".join(f" ({m}: {int(r['n_confirmed'])} of {int(r['k'])})" for m, r in rest))
         s += _rules_differ(frames, verdict, model, ref, claimed, ref_)
         out.append(s + ".")
+        other = _target_differs(verdict, model, ref, claimed)
+        if other:
+            out.append(other)
 
     # 4. the deterministic figure is sign-dependent
     det = _design(design, model, "deterministic")
