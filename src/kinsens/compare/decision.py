@@ -473,6 +473,14 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
             req = f"{spec_mm:g} mm" + (f" and {spec_arcsec:g} arcsec" if spec_arcsec else "")
             s += (f"; {100 * frac:.1f} % of the sampled machines meet the {req} spec at every pose, and "
                   f"the worst pose {w['pose']} has P95 = {float(w['p95_mm']):.3g} mm (design_review.csv)")
+            pm = r["p_meet"].astype(float) if "p_meet" in r else pd.Series(dtype=float)
+            if np.isfinite(pm.to_numpy()).any():
+                least = r.loc[pm.idxmin()]
+                if float(least["p_meet"]) < float(w["p_meet"]):  # the largest P95 is not the likeliest miss
+                    overlap = "yield_hi" in r and float(least["yield_hi"]) >= float(w["yield_lo"])
+                    s += (f", while the pose least likely to meet the spec is {least['pose']} (p_meet "
+                          f"{float(least['p_meet']):.3g} against {float(w['p_meet']):.3g} at the worst pose"
+                          + ("; their Clopper–Pearson intervals overlap" if overlap else "") + ")")
             err = frames.get("errors")
             if spec_arcsec and err is not None and "rot_p95_arcsec" in err:
                 e = err[err["model"] == model]
