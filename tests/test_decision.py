@@ -276,36 +276,33 @@ def test_the_answer_says_when_the_error_norm_gives_another_verdict():
     nothing is added where they agree."""
     f = _frames(ST, G)
     text = " ".join(decision_sentences(f, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10))
-    assert "Judged instead" not in text  # no sobol_ST_norm row
+    assert "error norm instead" not in text  # no sobol_ST_norm row
     v = f["verdict"]
     row = v[(v["model"] == "closed-loop") & (v["method"] == "sobol_ST")].copy()
     same = row.assign(method="sobol_ST_norm")
     f2 = {**f, "verdict": pd.concat([v, same], ignore_index=True)}
-    assert "Judged instead" not in " ".join(decision_sentences(f2, ["chain-sum", "closed-loop"], CLAIMED,
+    assert "error norm instead" not in " ".join(decision_sentences(f2, ["chain-sum", "closed-loop"], CLAIMED,
                                                                 reduce_factor=10))
     other = same.assign(confirmed="Lb1,Lb2", refuted="phi21,phi22", status="partial")
     f3 = {**f, "verdict": pd.concat([v, other], ignore_index=True)}
     text = " ".join(decision_sentences(f3, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10))
-    assert ("Judged instead by the total Sobol index (ST) of the exact error norm (sobol_ST_norm), the claimed "
-            "sources come out otherwise: confirmed Lb1 and Lb2; refuted phi21 and phi22 (verdict.csv)") in text, text
+    assert ("By the Sobol ST of the error norm instead (what a spec bounds; sobol_ST_norm): confirmed Lb1 and Lb2; "
+            "refuted phi21 and phi22 (verdict.csv).") in text, text
 
 
-def test_the_answer_names_the_pose_least_likely_to_meet_the_spec_when_it_is_not_the_worst_one():
+def test_the_design_review_names_the_pose_least_likely_to_meet_the_spec_when_it_is_not_the_worst_one():
     """The worst pose is the largest P95 (one definition throughout); where another pose has a lower p_meet the
-    answer names it too, and says whether their Clopper-Pearson intervals overlap."""
-    f = _frames(ST, G)
-    f["design_review"] = pd.DataFrame({"model": ["closed-loop"] * 3, "pose": ["a", "b", "c"],
-                                       "p95_mm": [0.03, 0.045, 0.04], "p_meet": [0.99, 0.95, 0.90],
-                                       "yield_lo": [0.98, 0.94, 0.89], "yield_hi": [0.995, 0.96, 0.91],
-                                       "worst": [False, True, False]})
-    f["contributors"] = pd.DataFrame({"model": ["closed-loop"], "p_meet_all_poses": [0.85]})
+    design review names it too, and says whether their Clopper-Pearson intervals overlap."""
+    from kinsens.compare.worst import least_likely_clause
 
-    def answer():
-        return " ".join(decision_sentences(f, ["chain-sum", "closed-loop"], CLAIMED, reduce_factor=10, spec_mm=0.05))
+    rev = pd.DataFrame({"model": ["closed-loop"] * 3, "pose": ["a", "b", "c"], "p95_mm": [0.03, 0.045, 0.04],
+                        "p_meet": [0.99, 0.95, 0.90], "yield_lo": [0.98, 0.94, 0.89], "yield_hi": [0.995, 0.96, 0.91],
+                        "worst": [False, True, False]})
+    w = rev.iloc[1]
+    assert least_likely_clause(rev, w) == ", while the pose least likely to meet the spec is c (p_meet 0.900)"
+    rev["yield_hi"] = [0.995, 0.96, 0.945]
+    assert least_likely_clause(rev, w).endswith("(p_meet 0.900; the two Clopper–Pearson intervals overlap)")
+    rev["p_meet"] = [0.99, 0.90, 0.95]
+    assert least_likely_clause(rev, rev.iloc[1]) == ""
+    assert least_likely_clause(rev.drop(columns="p_meet"), w) == ""
 
-    assert ("the worst pose b has P95 = 0.045 mm (design_review.csv), while the pose least likely to meet the spec "
-            "is c (p_meet 0.9 against 0.95 at the worst pose).") in answer()
-    f["design_review"]["yield_hi"] = [0.995, 0.96, 0.945]
-    assert "at the worst pose; their Clopper–Pearson intervals overlap)" in answer()
-    f["design_review"]["p_meet"] = [0.99, 0.90, 0.95]
-    assert "least likely" not in answer()

@@ -298,7 +298,7 @@ def _rules_differ(frames: dict, verdict: pd.DataFrame, model: str, ref: str, cla
     if len(shares) != len(both):
         return ""
     each = (f"{100 * shares[0]:.2g} % each" if np.allclose(shares, shares[0], rtol=0.05)
-            else ", ".join(f"{c} {100 * v:.2g} %" for c, v in zip(both, shares)))
+            else _list(f"{100 * v:.2g} %" for v in shares) + " respectively")
     return (f". The two verdicts use different rules: the paper's G ranks the sources within each unit group "
             f"(errors in mm and in rad share no scale), so {_list(both)} can lead their group; the "
             f"{METHOD_WORDS.get(ref, ref)} compares every source on one scale, its share of the error variance at "
@@ -319,9 +319,8 @@ def _target_differs(verdict: pd.DataFrame, model: str, ref: str, claimed) -> str
     if all(x == y for x, y in by.values()):
         return ""
     bits = [f"{w} {_list(sorted(y))}" for w, (x, y) in by.items() if y]
-    return (f"Judged instead by the {METHOD_WORDS[alt]} ({alt}), the claimed "
-            f"sources come out otherwise: {'; '.join(bits)} (verdict.csv): the joint target weighs the variance of "
-            "each error component, the norm the size of the error, which is what an accuracy spec bounds.")
+    return (f"By the Sobol ST of the error norm instead (what a spec bounds; {alt}): {'; '.join(bits)} "
+            "(verdict.csv).")
 
 
 def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, spec_mm: float | None = None,
@@ -444,10 +443,10 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
     # 4. the deterministic figure is sign-dependent
     det = _design(design, model, "deterministic")
     if det is not None:
-        out.append(f"The deterministic design, every source at +t as in the paper's Fig. 14, says that reducing the "
-                   f"claimed set {_pct_change(det['vital'])} on the {model} model; but that sum of signed "
-                   "contributions depends on the signs chosen for the errors (opposite signs cancel, equal signs "
-                   "add), so it is not a statement about a tolerance.")
+        out.append(f"The deterministic design (every source at +t, the paper's Fig. 14) says that reducing the "
+                   f"claimed set {_pct_change(det['vital'])} on the {model} model, but a sum of signed "
+                   "contributions depends on the signs chosen (opposite signs cancel): it is not a statement about "
+                   "a tolerance.")
 
     # 5. how sure, and the spec
     if vrow is not None:
@@ -473,14 +472,6 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
             req = f"{spec_mm:g} mm" + (f" and {spec_arcsec:g} arcsec" if spec_arcsec else "")
             s += (f"; {100 * frac:.1f} % of the sampled machines meet the {req} spec at every pose, and "
                   f"the worst pose {w['pose']} has P95 = {float(w['p95_mm']):.3g} mm (design_review.csv)")
-            pm = r["p_meet"].astype(float) if "p_meet" in r else pd.Series(dtype=float)
-            if np.isfinite(pm.to_numpy()).any():
-                least = r.loc[pm.idxmin()]
-                if float(least["p_meet"]) < float(w["p_meet"]):  # the largest P95 is not the likeliest miss
-                    overlap = "yield_hi" in r and float(least["yield_hi"]) >= float(w["yield_lo"])
-                    s += (f", while the pose least likely to meet the spec is {least['pose']} (p_meet "
-                          f"{float(least['p_meet']):.3g} against {float(w['p_meet']):.3g} at the worst pose"
-                          + ("; their Clopper–Pearson intervals overlap" if overlap else "") + ")")
             err = frames.get("errors")
             if spec_arcsec and err is not None and "rot_p95_arcsec" in err:
                 e = err[err["model"] == model]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["WORST_POSE_RULE", "worst_index"]
+__all__ = ["WORST_POSE_RULE", "least_likely_clause", "worst_index"]
 
 #: the definition in words (report captions and docs)
 WORST_POSE_RULE = "largest P95 of the error norm (ties: lowest p_meet, then pose name)"
@@ -42,3 +42,19 @@ def worst_index(p95, p_meet=None, labels=None) -> int:
     cand = np.flatnonzero(key <= best + tol)
     order = np.lexsort((names[cand], pm[cand]))
     return int(cand[order[0]])
+
+
+def least_likely_clause(review, worst) -> str:
+    """", while the pose least likely to meet the spec is ..." where a pose of ``review`` (one model's rows of
+    design_review.csv) has a lower p_meet than the ``worst`` pose's row, with whether their Clopper-Pearson
+    intervals overlap; "" otherwise."""
+    import numpy as np
+
+    if "p_meet" not in review or not np.isfinite(review["p_meet"].to_numpy(dtype=float)).any():
+        return ""
+    least = review.loc[review["p_meet"].astype(float).idxmin()]
+    if not float(least["p_meet"]) < float(worst["p_meet"]):
+        return ""
+    overlap = "yield_hi" in review and float(least["yield_hi"]) >= float(worst["yield_lo"])
+    return (f", while the pose least likely to meet the spec is {least['pose']} (p_meet {float(least['p_meet']):.3f}"
+            + ("; the two Clopper–Pearson intervals overlap" if overlap else "") + ")")

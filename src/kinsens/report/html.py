@@ -27,7 +27,7 @@ from kinsens.compare.findings import (
     zero_columns,
 )
 from kinsens.compare.scores import design_statements
-from kinsens.compare.worst import WORST_POSE_RULE
+from kinsens.compare.worst import WORST_POSE_RULE, least_likely_clause
 from kinsens.mechanisms.par2 import PAR2
 
 __all__ = ["write_report", "summary_text", "PAPER_FIG14", "SECTIONS", "CALIBRATION_SECTION", "GLOSSARY",
@@ -1065,7 +1065,7 @@ def _sec_review(d: _Doc, ctx) -> None:
                      "machines meeting spec at every pose": frac})
         txt = (f"{model}: {100 * frac:.1f} % of the sampled machines meet the requirement at every pose "
                f"(contributors.csv p_meet_all_poses); worst pose {w['pose']} with p_meet = {float(w['p_meet']):.3f} "
-               f"and P95 = {float(w['p95_mm']):.3f} mm (design_review.csv)")
+               f"and P95 = {float(w['p95_mm']):.3f} mm (design_review.csv){least_likely_clause(sub, w)}")
         if con is not None:
             cs = con[con["model"] == model]
             key = "sobol_ST_norm" if "sobol_ST_norm" in cs else "linear"
@@ -1285,7 +1285,7 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
                   f"{float(w['yield_hi']):.3f}" if "yield_lo" in w else "")
             L.append(f"- {model}: {100 * float(sub['p_meet_all_poses'].iloc[0]):.1f} % of machines meet the spec at "
                      f"every pose; worst pose {w['pose']} (p_meet {float(w['p_meet']):.3f}{cp}, P95 "
-                     f"{float(w['p95_mm']):.3f} mm).")
+                     f"{float(w['p95_mm']):.3f} mm){least_likely_clause(rev[rev['model'] == model], w)}.")
         res_line = _resolution_sentence(rev, spec.conf_level)
         if res_line:
             L.append(f"- {res_line}")
