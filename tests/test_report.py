@@ -813,3 +813,21 @@ def test_verdict_sentence_tells_claimed_from_unclaimed_unresolved_sources():
                           rule="unit_group_top_k", status="unresolved")
     assert _verdict_sentence(row, ctx, "closed-loop", "G_norm") == (
         "confirmed 1 of 2 claimed (a); unresolved b; unresolved, not claimed, c — unresolved")
+
+
+def test_convergence_names_no_single_top_source_within_the_bootstrap_intervals():
+    """The convergence summary's top source is named alone only where its interval (gsa.csv, the full design)
+    clears every other source's (new-user review: mirror twins phi21 and phi22 differ by sampling noise)."""
+    from types import SimpleNamespace
+
+    from kinsens.report.html import _shared_top
+
+    gsa = pd.DataFrame({"model": "chain-sum", "method": "sobol", "index": "ST", "output": "xz",
+                        "aggregation": "gamboa", "poses": "workspace", "source": ["a", "b", "c"],
+                        "value": [0.34, 0.336, 0.15], "conf": [0.01, 0.01, 0.01]})
+    ctx = SimpleNamespace(frames={"gsa": gsa})
+    assert _shared_top(ctx, "chain-sum", "xz", "a") == ["b"]
+    gsa["value"] = [0.40, 0.336, 0.15]
+    assert _shared_top(ctx, "chain-sum", "xz", "a") == []
+    assert _shared_top(ctx, "chain-sum", "norm", "a") == []
+    assert _shared_top(SimpleNamespace(frames={}), "m", "xz", "a") == []

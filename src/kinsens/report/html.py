@@ -1129,6 +1129,24 @@ def _nanmax(values) -> float:
     return float(np.nanmax(a)) if (~np.isnan(a)).any() else float("nan")
 
 
+def _shared_top(ctx, model: str, output: str, top1: str) -> list[str]:
+    """The sources whose Sobol ST (gsa.csv, the full design, output ``output``) lies within the bootstrap
+    intervals of ``top1``'s, the top source of the convergence study: [] where top1 leads beyond them."""
+    gsa = ctx.frames.get("gsa")
+    if gsa is None:
+        return []
+    sub = gsa[(gsa["model"] == model) & (gsa["method"] == "sobol") & (gsa["index"] == "ST")
+              & (gsa["output"] == output) & (gsa["aggregation"] == "gamboa")]
+    if "poses" in sub:
+        sub = sub[sub["poses"] == "workspace"]
+    sub = sub.set_index("source")
+    if top1 not in sub.index:
+        return []
+    v, c = sub["value"].astype(float), sub["conf"].astype(float).fillna(0.0)
+    lo = float(v[top1] - c[top1])
+    return sorted(s for s in sub.index if s != top1 and float(v[s] + c[s]) >= lo)
+
+
 def _sec_convergence(d: _Doc, ctx) -> None:
     f = ctx.frames
     d.h(2, SECTIONS[7], "s8")
@@ -1150,8 +1168,13 @@ def _sec_convergence(d: _Doc, ctx) -> None:
              for m in dict.fromkeys(conv["model"]) if m not in set(stab.get("model", ()))]
     for r in stab.itertuples():
         final = r.N_order_stable == r.N_max
+        shared = _shared_top(ctx, r.model, out, r.top1)
+        top = (f"the top source ({_e(r.top1)}) from N = {r.N_top1_stable}" if not shared else
+               f"the top place is shared within the bootstrap intervals by {_e(', '.join([r.top1, *shared[:-1]]))} "
+               f"and {_e(shared[-1])} "
+               "(gsa.csv), so which of them leads is not resolved")
         items.append(f"<li><b>{_e(r.model)}</b>: the top-{r.k} set ({_e(r.topk)}) is unchanged from N = "
-                     f"{r.N_topk_stable} on, the top source ({_e(r.top1)}) from N = {r.N_top1_stable}; the full order "
+                     f"{r.N_topk_stable} on, {top}; the full order "
                      + (f"still changes at the last step (N = {r.N_max}) — the small indices are not resolved"
                         if final else f"from N = {r.N_order_stable}") + " (convergence.csv).</li>")
     d.add(f"<ul>{''.join(items)}</ul>")
