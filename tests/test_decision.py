@@ -159,11 +159,15 @@ def test_group_sentences_ties_and_spread():
     assert "no small set dominates the position error: 6 of 6 sources hold 100 %" in pos
     # a constant G has no rank correlation: no agreement claimed, no NaN printed
     assert "nan" not in pos and "Kendall" not in pos
-    # tied within the intervals: the overlap of both top sets is named
+    # tied within the intervals: G's first is named as within the Sobol intervals of Sobol's largest, not as
+    # the first of both (new-user review: "both put l2 first" where Sobol's largest was another source)
     st = [0.30, 0.299, 0.2, 0.1, 0.05, 0.05]
     (pos,) = group_sentences(_group_frames(st, st, [2.0, 3.0, 1.0, 0.5, 0.2, 0.1], [1.0] * 6, conf=0.01),
                              GROUPS2[:1], "closed-loop")
-    assert "both put l2 first" in pos
+    assert "G puts l2 first, within the Sobol intervals of the largest, l1" in pos and "both put" not in pos
+    (pos,) = group_sentences(_group_frames(st, st, [3.0, 2.0, 1.0, 0.5, 0.2, 0.1], [1.0] * 6, conf=0.01),
+                             GROUPS2[:1], "closed-loop")
+    assert "both put l1 first" in pos
     assert group_sentences({"gsa": None, "ranking": None}, GROUPS2, "closed-loop") == []
 
 

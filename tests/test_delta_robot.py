@@ -187,3 +187,13 @@ def test_unassemblable_samples_are_flagged_and_counted(delta):
     assert ok[:, [0, 2]].all() and not ok[:, [1, 3]].any()
     assert np.isnan(pos[:, ~ok]).all() and np.isfinite(pos[:, ok]).all()
     assert int((~ok).sum()) == 6
+
+
+def test_the_unpublished_geometry_note_is_for_the_default_dimensions_only(tmp_path):
+    """A Delta built with the study's own dimensions is not told that they are kinsens' representative default
+    (new-user review); the default instance still is."""
+    from kinsens.mechanisms import MECHANISMS
+
+    cls = MECHANISMS["delta"]
+    assert cls().default_geometry_inferred
+    assert not cls(arm=120.0).default_geometry_inferred

@@ -807,12 +807,12 @@ def test_verdict_sentence_tells_claimed_from_unclaimed_unresolved_sources():
     row = SimpleNamespace(confirmed="a,b", refuted="", unresolved="c,d", added="e", n_confirmed=2, k=2,
                           rule="unit_group_top_k", status="partial")
     s = _verdict_sentence(row, ctx, "closed-loop", "G_norm")
-    assert s == ("confirmed 2 of 2 claimed (a, b); unresolved, not claimed, c, d; added e — partial (the vital "
+    assert s == ("confirmed 2 of 2 claimed (a, b); unresolved (not claimed) c, d; added e — partial (the vital "
                  "set holds more than the claimed set)"), s
     row = SimpleNamespace(confirmed="a", refuted="", unresolved="b,c", added="", n_confirmed=1, k=2,
                           rule="unit_group_top_k", status="unresolved")
     assert _verdict_sentence(row, ctx, "closed-loop", "G_norm") == (
-        "confirmed 1 of 2 claimed (a); unresolved b; unresolved, not claimed, c — unresolved")
+        "confirmed 1 of 2 claimed (a); unresolved b; unresolved (not claimed) c — unresolved")
 
 
 def test_convergence_names_no_single_top_source_within_the_bootstrap_intervals():

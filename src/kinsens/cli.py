@@ -161,6 +161,9 @@ def _cmd_run(args) -> int:
         est = estimate(spec, mech, samples=args.samples, quick=args.quick, n_jobs=run_jobs, backend=backend,
                        scheduler=scheduler, measure=args.dry_run, figures=not args.no_figures)
         if args.dry_run:
+            from kinsens.pipeline import prepare
+
+            prepare(spec)  # the workspace and points reachable and regular before a plan is printed for them
             print(est.text())
         check_memory(est, limit, spec.path, source=source)
         out = args.out if args.out is not None else Path("reports") / spec.name
@@ -168,10 +171,7 @@ def _cmd_run(args) -> int:
         # pass n_jobs only when it was capped, so that the manifest keeps the study's own setting otherwise
         plans.append((spec, out, run_jobs, backend, scheduler))
     if args.dry_run:
-        from kinsens.pipeline import prepare
-
         for spec, out, *_ in plans:
-            prepare(spec)  # workspace and points reachable (inverse kinematics only)
             print(f"{spec.path}: valid; a run would write {out}")
         return 0
     from kinsens.pipeline import run_study

@@ -907,7 +907,7 @@ def _manifest(ctx: StudyResult) -> dict:
         "study_text": spec.text,
         "seed": spec.seed,
         "mechanism": ctx.mechanism.describe(),
-        "geometry_inferred": bool(ctx.mechanism.geometry_inferred),
+        "geometry_inferred": bool(ctx.mechanism.default_geometry_inferred),
         "vital": [n for n, v in zip(ctx.mechanism.source_names, ctx.vital_mask) if v],
         "limit_violations": [{"pose": a, "note": b} for a, b in ctx.workspace.violations() + ctx.points.violations()],
         "versions": versions(),

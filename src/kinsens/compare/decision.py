@@ -139,7 +139,8 @@ def _failure_sentence(errors: pd.DataFrame | None, model: str) -> str:
             "singularity or out of their assembly mode. The Monte-Carlo indices and error statistics of a pose with "
             "a failed machine are undefined (NaN) and left out of every aggregate"
             + (", so none is defined here" if hit == len(e) else "")
-            + "; smaller tolerances, or a workspace farther from the singularity, give a study that can answer.")
+            + ", and the precision design's means count only the machines that assemble; smaller tolerances, or a "
+            "workspace farther from the singularity, give a study that can answer.")
 
 
 #: the exact error departing from the first-order prediction J dP by this share of its RMS (errors.csv
@@ -266,8 +267,13 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
             ss, cs = st.loc[gs.index], conf.loc[gs.index]
             s_top = list(ss.index[ss + cs >= ss.max() - cs[ss.idxmax()]])  # intervals overlapping the largest
             both = [x for x in g_top if x in s_top]
-            same = (f"both put {_short(sorted(both))} first" if both
-                    else f"G puts {_short(g_top)} first, Sobol {_short(s_top)}")
+            lead = ss.idxmax()
+            if both and lead in both:
+                same = f"both put {_short(sorted(both))} first"
+            elif both:  # G's first is not Sobol's largest, only within its intervals
+                same = f"G puts {_short(sorted(both))} first, within the Sobol intervals of the largest, {lead}"
+            else:
+                same = f"G puts {_short(g_top)} first, Sobol {_short(s_top)}"
             bits.append(f"{word} over the {unit} sources (Kendall τ-b {tau:.2f}; {same})")
         if bits:
             s += ("," if not dominant else ";") + f" the paper's index G_{norm} " + "; it ".join(bits)
@@ -470,8 +476,11 @@ def decision_sentences(frames: dict, models, claimed, *, reduce_factor: float, s
             w = r[r["worst"].astype(bool)].iloc[0]
             frac = float(con.loc[con["model"] == model, "p_meet_all_poses"].iloc[0])
             req = f"{spec_mm:g} mm" + (f" and {spec_arcsec:g} arcsec" if spec_arcsec else "")
+            p95 = float(w["p95_mm"])
             s += (f"; {100 * frac:.1f} % of the sampled machines meet the {req} spec at every pose, and "
-                  f"the worst pose {w['pose']} has P95 = {float(w['p95_mm']):.3g} mm (design_review.csv)")
+                  f"the worst pose {w['pose']} has "
+                  + (f"P95 = {p95:.3g} mm" if np.isfinite(p95) else "no defined P95 (machines fail there)")
+                  + " (design_review.csv)")
             err = frames.get("errors")
             if spec_arcsec and err is not None and "rot_p95_arcsec" in err:
                 e = err[err["model"] == model]

@@ -279,6 +279,20 @@ class Mechanism(ABC):
     task_space: ClassVar[bool] = True
 
     # ------------------------------------------------------------------ meta
+    @property
+    def default_geometry_inferred(self) -> bool:
+        """True where this machine has the class' inferred default geometry (:attr:`geometry_inferred`, and
+        :meth:`geometry` equal to that of the class' default instance): the report's ":attr:`geometry_note`"
+        applies. A study that gives its own dimensions is not told they are kinsens' default."""
+        if not self.geometry_inferred:
+            return False
+        try:
+            mine, default = self.geometry(), type(self)().geometry()
+            return mine.keys() == default.keys() and all(
+                np.array_equal(np.asarray(mine[k]), np.asarray(default[k])) for k in mine)
+        except Exception:  # noqa: BLE001 - no default instance to compare with: keep the note
+            return True
+
     @classmethod
     def examples(cls) -> list[Mechanism]:
         """Representative instances, for the registry contract tests and ``kinsens list``."""

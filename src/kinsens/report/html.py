@@ -483,6 +483,7 @@ def _top_sobol(ctx, model: str, n: int = 3) -> list[tuple[str, float, float]]:
     sub = _gsa_joint(ctx, model, "sobol", "ST")
     if sub is None or not len(sub):
         return []
+    sub = sub[np.isfinite(sub["value"].to_numpy(dtype=float))]  # undefined (failed machines): not a "top" source
     sub = sub.assign(_k=-sub["value"].to_numpy(dtype=float)).sort_values(["_k", "source"]).head(n)
     return [(r.source, float(r.value), float(r.conf)) for r in sub.itertuples()]
 
@@ -524,7 +525,7 @@ def _verdict_sentence(row, ctx=None, model=None, method=None) -> str:
         if mine:
             parts.append(f"unresolved {named(mine)}")
         if others:
-            parts.append(f"unresolved, not claimed, {named(others)}")
+            parts.append(f"unresolved (not claimed) {named(others)}")
     elif unres:
         parts.append(f"unresolved {named(unres)}")
     if add:
@@ -645,7 +646,7 @@ def _sec_study(d: _Doc, ctx, manifest: dict | None) -> None:
     if asks:
         d.add(f"<blockquote>{_e(asks)}</blockquote>")
     d.h(3, "Mechanism, geometry and workspace")
-    if mech.geometry_inferred:
+    if mech.default_geometry_inferred:
         d.add(f'<div class="note">⚠ {_e(ctx.mechanism.geometry_note)}</div>')
     d.p(f"Mechanism <code>{_e(mech.describe())}</code>; outputs {_e(', '.join(mech.outputs))} (mm); poses given in "
         f"{'task space (solved by inverse kinematics)' if mech.task_space else 'joint space'}.")
@@ -1108,9 +1109,10 @@ def _resolution_sentence(rev, conf: float) -> str:
         return ""
     n = int(rev["n_machines"].min())
     r = resolvable_defect_rate(n, conf)
-    return (f"The yield bounds come from {n} independent machines per pose (n_machines): with no failure among "
-            f"them the defect rate is only known to be below {r:.2g} ({1e6 * r:.0f} ppm, ≈ 3/N, the rule of three, "
-            f"at {100 * conf:g} %), so a smaller defect rate cannot be resolved by this study.")
+    return (f"The yield bounds come from {n} independent machines per pose (n_machines): even with no machine "
+            f"out of spec among them, the defect rate would only be known to be below {r:.2g} ({1e6 * r:.0f} ppm, "
+            f"≈ 3/N, the rule of three, at {100 * conf:g} %), so a smaller defect rate cannot be resolved by this "
+            "study.")
 
 
 def _capability_rows(cap: pd.DataFrame) -> pd.DataFrame:
@@ -1200,7 +1202,7 @@ def _render_html(ctx, folder: Path, manifest: dict | None, defer: bool = False) 
     if answer:
         d.add('<div class="decision" id="decision"><h3>The answer</h3><p>' + " ".join(_e(x) for x in answer)
               + "</p></div>")
-    if mech.geometry_inferred:
+    if mech.default_geometry_inferred:
         d.add(f'<div class="note">⚠ {_e(ctx.mechanism.geometry_note)}</div>')
     heads = _headlines(ctx)
     if heads:
@@ -1250,7 +1252,7 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
              + (f", wall time of the run {wall}." if wall else "."))
     L.append(f"Mechanism {mech.describe()}; models {', '.join(spec.models)}; methods "
              f"{', '.join(spec.methods) or 'none (deterministic only)'}.")
-    if mech.geometry_inferred:
+    if mech.default_geometry_inferred:
         L.append(f"**Geometry not published.** {ctx.mechanism.geometry_note}")
     cfg = getattr(ctx, "mc_config", None)
     if spec.methods and cfg is not None:
@@ -1279,6 +1281,8 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
             top = _top_sobol(ctx, model, max(3, min(len(claimed), 4)))
             if top:
                 L.append(f"- {model}: " + ", ".join(f"{s} {_pm(v, c)}" for s, v, c in top))
+            else:
+                L.append(f"- {model}: no Sobol index is defined (machines fail to assemble; errors.csv n_failed)")
     L += ["", f"## Verdict on the claimed vital set ({_list(claimed)}; verdict.csv)", ""]
     for model in spec.models:
         for m, row in _verdict_rows(ctx, model):
