@@ -468,12 +468,14 @@ def _paper_setting(ctx) -> tuple[bool, list[str]]:
     return paper_setting(ctx.mechanism, ctx.spec, ctx.tolerances, _claimed(ctx))
 
 
-def _gsa_joint(ctx, model: str, method: str, index: str) -> pd.DataFrame:
+def _gsa_joint(ctx, model: str, method: str, index: str, output: str | None = None) -> pd.DataFrame:
+    """gsa.csv's workspace-aggregated (Gamboa) rows of one model, method and index, for ``output`` (default the
+    mechanism's joint position target)."""
     gsa = ctx.frames.get("gsa")
     if gsa is None:
         return gsa
     sub = gsa[(gsa["model"] == model) & (gsa["method"] == method) & (gsa["index"] == index)
-              & (gsa["output"] == _joint(ctx.mechanism)) & (gsa["aggregation"] == "gamboa")]
+              & (gsa["output"] == (output or _joint(ctx.mechanism))) & (gsa["aggregation"] == "gamboa")]
     if "poses" in sub:
         sub = sub[sub["poses"] == "workspace"]
     return sub
@@ -1134,13 +1136,9 @@ def _nanmax(values) -> float:
 def _shared_top(ctx, model: str, output: str, top1: str) -> list[str]:
     """The sources whose Sobol ST (gsa.csv, the full design, output ``output``) lies within the bootstrap
     intervals of ``top1``'s, the top source of the convergence study: [] where top1 leads beyond them."""
-    gsa = ctx.frames.get("gsa")
-    if gsa is None:
+    sub = _gsa_joint(ctx, model, "sobol", "ST", output)
+    if sub is None:
         return []
-    sub = gsa[(gsa["model"] == model) & (gsa["method"] == "sobol") & (gsa["index"] == "ST")
-              & (gsa["output"] == output) & (gsa["aggregation"] == "gamboa")]
-    if "poses" in sub:
-        sub = sub[sub["poses"] == "workspace"]
     sub = sub.set_index("source")
     if top1 not in sub.index:
         return []
