@@ -305,11 +305,13 @@ def main(argv=None) -> int:
                 pass
             return EXIT_INTERNAL
         except KeyboardInterrupt:
-            print("kinsens: interrupted (Ctrl-C); nothing was written and any previous report is unchanged.",
+            print("kinsens: interrupted (Ctrl-C); no report was written and any previous report is unchanged (finished "
+                  "Monte-Carlo ranges are kept for the next run of the study to resume from).",
                   file=sys.stderr)
             return EXIT_INTERRUPTED
         except Terminated:
-            print("kinsens: terminated (SIGTERM); nothing was written and any previous report is unchanged.",
+            print("kinsens: terminated (SIGTERM); no report was written and any previous report is unchanged (finished "
+                  "Monte-Carlo ranges are kept for the next run of the study to resume from).",
                   file=sys.stderr)
             return EXIT_TERMINATED
         except Exception as exc:  # noqa: BLE001 - the last line of defence: no traceback for the user
