@@ -235,7 +235,7 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
         if total <= 0:
             continue
         # the vital set's rule (vital_sets.csv): whole groups of tied scores, a prefix of `order`
-        from kinsens.compare.ranking import share_set
+        from kinsens.compare.ranking import overlapping, share_set
 
         n_in = int(share_set(order.to_numpy(), share, list(order.index)).sum())
         top = order.head(n_in)
@@ -265,7 +265,7 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
             gs = sub.set_index("source")["score"].abs()
             g_top = list(gs.index[gs >= gs.max() * (1 - 1e-6)])
             ss, cs = st.loc[gs.index], conf.loc[gs.index]
-            s_top = list(ss.index[ss + cs >= ss.max() - cs[ss.idxmax()]])  # intervals overlapping the largest
+            s_top = overlapping(ss, cs, ss.idxmax())  # intervals overlapping the largest
             both = [x for x in g_top if x in s_top]
             lead = ss.idxmax()
             if both and lead in both:

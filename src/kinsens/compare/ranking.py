@@ -74,6 +74,7 @@ __all__ = [
     "verdict",
     "vital_members",
     "share_set",
+    "overlapping",
     "verdict_from_members",
     "auto_vital",
     "VERDICT_WORDS",
@@ -609,18 +610,31 @@ def _members_top_k(r: dict, score: np.ndarray, k: int) -> tuple[np.ndarray, np.n
     return in_set, sure, possible
 
 
+def overlapping(values, conf, anchor) -> list:
+    """The labels of the Series ``values`` whose interval (± ``conf``, a Series on the same labels; NaN as 0)
+    reaches the lower end of ``anchor``'s, ``anchor`` included, in the Series' order: the sources a bootstrap
+    cannot tell from ``anchor`` from above."""
+    v, c = values.astype(float), conf.astype(float).fillna(0.0)
+    return list(v.index[v + c >= v[anchor] - c[anchor]])
+
+
 def share_set(score, share: float, names=None) -> np.ndarray:
     """The nominal vital set of the share rule (:func:`vital_members`, ``in_set``) of the scores ``score``, as a
     boolean mask: whole groups of tied scores (within the ranking tolerance), by decreasing score, a source in
     while the sources ranked above it hold less than ``share`` of the total (NaN and negative scores count 0)."""
     score = np.asarray(score, dtype=float)
+    finite = ~np.isnan(score)
     rank = _rank_arrays(score, np.zeros_like(score), names)["rank"]
-    s = np.where(np.isnan(score), 0.0, np.clip(score, 0.0, None))
+    return _share_in(np.where(finite, np.clip(score, 0.0, None), 0.0), rank, finite, share)
+
+
+def _share_in(s: np.ndarray, rank: np.ndarray, finite: np.ndarray, share: float) -> np.ndarray:
+    """The share rule's nominal set: a finite source is in when the scores ``s`` (NaN and negative as 0) of the
+    sources ranked above it hold less than ``share`` of the total."""
     total = s.sum()
     eps = 1e-12 * max(total, 1e-300)
-    finite = ~np.isnan(score)
     return np.array([bool(finite[i] and total > 0 and s[finite & (rank < rank[i])].sum() < share * total - eps)
-                     for i in range(score.size)], dtype=bool)
+                     for i in range(s.size)], dtype=bool)
 
 
 def _members_share(r: dict, score: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -642,16 +656,12 @@ def _members_share(r: dict, score: np.ndarray, share: float) -> tuple[np.ndarray
     tol = r["tol"]
     s, lo, hi = (np.where(finite, np.clip(x, 0.0, None), 0.0) for x in (score, r["lo"], r["hi"]))
     rank, tie = r["rank"], r["tie_id"]
-    in_set = np.zeros(n, bool)
+    in_set = _share_in(s, rank, finite, share)
     sure = np.zeros(n, bool)
     possible = np.zeros(n, bool)
-    total = s.sum()
     for i in np.flatnonzero(finite):
         other = finite.copy()
         other[i] = False
-        above = other & (rank < rank[i])
-        eps = 1e-12 * max(total, 1e-300)
-        in_set[i] = total > 0 and s[above].sum() < share * total - eps
         mate = other & (tie == tie[i])
         up = other & ((rank < rank[i]) | (~mate & (r["hi"] + tol >= r["lo"][i])) | (mate & (r["hi"] > r["lo"][i] + tol)))
         a_p = hi[up].sum()

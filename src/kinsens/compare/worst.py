@@ -48,8 +48,6 @@ def least_likely_clause(review, worst) -> str:
     """", while the pose least likely to meet the spec is ..." where a pose of ``review`` (one model's rows of
     design_review.csv) has a lower p_meet than the ``worst`` pose's row, with whether their Clopper-Pearson
     intervals overlap; "" otherwise."""
-    import numpy as np
-
     if "p_meet" not in review or not np.isfinite(review["p_meet"].to_numpy(dtype=float)).any():
         return ""
     least = review.loc[review["p_meet"].astype(float).idxmin()]

@@ -1139,12 +1139,12 @@ def _shared_top(ctx, model: str, output: str, top1: str) -> list[str]:
     sub = _gsa_joint(ctx, model, "sobol", "ST", output)
     if sub is None:
         return []
+    from kinsens.compare.ranking import overlapping
+
     sub = sub.set_index("source")
     if top1 not in sub.index:
         return []
-    v, c = sub["value"].astype(float), sub["conf"].astype(float).fillna(0.0)
-    lo = float(v[top1] - c[top1])
-    return sorted(s for s in sub.index if s != top1 and float(v[s] + c[s]) >= lo)
+    return sorted(s for s in overlapping(sub["value"], sub["conf"], top1) if s != top1)
 
 
 def _sec_convergence(d: _Doc, ctx) -> None:
