@@ -664,6 +664,37 @@ def test_bars_draw_what_ax_bar_draws():
                                    a.get_xlim() if horizontal else a.get_ylim())
 
 
+def test_one_tick_draws_what_matplotlib_draws(monkeypatch):
+    """save_png draws every axis' ticks from one Tick (plotting._one_tick_each, plotting._set_ticks): the PNG is
+    the one matplotlib's own Axis.draw gives, byte for byte, for fixed labels styled by set_ticks (rotated,
+    right-aligned), grid lines, an x offset text, log-scale minor ticks, a colour bar, and ticks on both sides."""
+    import io
+
+    def build():
+        fig, (a, b, c) = plotting._subplots(1, 3, figsize=(9, 3))
+        plotting._set_ticks(a.xaxis, range(4), ["La1", "Lb1", "phi11", "D1"], rotation=45, ha="right", fontsize=9)
+        a.plot(range(4), [1.0, 3.0, 2.0, 5.0])
+        a.grid(axis="y", alpha=0.3)
+        b.plot(1e6 + np.arange(5.0), np.arange(5.0))  # the x offset text sits below the labels
+        b.tick_params(top=True, right=True, labeltop=True)
+        c.loglog([1, 10, 1000], [2, 30, 400])
+        c.grid(which="both", alpha=0.2)
+        im = c.inset_axes([0.6, 0.1, 0.3, 0.3]).imshow(np.arange(6.0).reshape(2, 3))
+        fig.colorbar(im, cax=c.inset_axes([1.05, 0.0, 0.06, 1.0]))
+        plotting._fit(fig)
+        buf = io.BytesIO()
+        plotting.save_png(fig, buf)
+        return fig, buf.getvalue()
+
+    fig, lean = build()
+    assert all(len(ax.xaxis.__dict__.get("majorTicks", ())) <= 1 for ax in fig.axes)  # no Tick per location
+    monkeypatch.setattr(plotting, "_one_tick_each", lambda ax: None)
+    monkeypatch.setattr(plotting, "_set_ticks", lambda axis, locs, labels=None, **kw: axis.set_ticks(locs, labels, **kw))
+    fig, own = build()
+    assert len(fig.axes[0].xaxis.majorTicks) == 4  # matplotlib's path made its Ticks
+    assert lean == own
+
+
 def _masked_wall(text: str) -> str:
     return re.sub(r"wall time of the run(</td><td>| )[0-9.]+ s", r"wall time of the run\1T s", text)
 

@@ -331,6 +331,100 @@ def _fix_ticks(ax) -> None:
         _fix_ticks(child)
 
 
+def _one_tick_each(ax) -> None:
+    """Have every axis of ``ax`` (and of its inset axes) draw all its ticks with one Tick object.
+
+    matplotlib's ``Axis.draw`` makes a Tick (three lines, two texts, ~1 ms to create) per location and measures
+    every tick label for the axis label's place. :func:`_draw_axis` moves the axis' first Tick, which every other
+    one copies its properties from (``Axis._copy_tick_props``), to each location in turn and draws it there: the
+    same artists drawn in the same order, so the pixels are the same. An axis whose ticks were made one by one
+    (a caller may have styled one) is left to matplotlib."""
+    if not _one_tick_supported():
+        return
+    for axis in (ax.xaxis, ax.yaxis):
+        if len(axis.__dict__.get("majorTicks", ())) <= 1 and len(axis.__dict__.get("minorTicks", ())) <= 1:
+            axis.draw = functools.partial(_draw_axis, axis)
+    for child in getattr(ax, "child_axes", []):
+        _one_tick_each(child)
+
+
+def _set_ticks(axis, locs, labels=None, **kwargs) -> None:
+    """``axis.set_ticks(locs, labels, **kwargs)`` without making a Tick per location: matplotlib's own call, with
+    the axis' first Tick standing in for every one (:func:`_one_tick_each` draws them from it). ``kwargs``
+    style the tick labels, as they would style every Tick."""
+    def one_tick(numticks=None):
+        n = len(axis.get_majorticklocs()) if numticks is None else numticks
+        return axis.majorTicks[:1] * n
+
+    if not _one_tick_supported():
+        axis.set_ticks(locs, labels, **kwargs)
+        return
+    axis.get_major_ticks = one_tick
+    try:
+        axis.set_ticks(locs, labels, **kwargs)
+    finally:
+        del axis.get_major_ticks
+
+
+@functools.cache
+def _one_tick_supported() -> bool:
+    """Whether this matplotlib has the (private) members :func:`_draw_axis` uses; where one is gone, every axis
+    is drawn by matplotlib's own ``Axis.draw``."""
+    from matplotlib import axis as maxis
+    from matplotlib import transforms as mtransforms
+
+    return (hasattr(mtransforms, "_interval_contains_close")
+            and all(hasattr(maxis.Axis, m) for m in ("_tick_group_visible", "_update_label_position",
+                                                      "_update_offset_text_position", "get_majorticklocs"))
+            and hasattr(maxis.Tick, "update_position"))
+
+
+def _draw_axis(axis, renderer) -> None:
+    """``Axis.draw`` (matplotlib 3.8-3.11) with one Tick per tick group, moved to each location in turn
+    (:func:`_one_tick_each`); the tick labels are measured only where an x offset text is placed below them
+    (an axis label not placed by :func:`_fit` is placed by matplotlib, from Ticks it makes)."""
+    from matplotlib import transforms as mtransforms
+    from matplotlib.ticker import NullLocator
+
+    if not axis.get_visible():
+        return
+    renderer.open_group("matplotlib.axis", gid=axis.get_gid())
+    lo, hi = sorted(axis.get_view_interval())
+    interval_t = axis.get_transform().transform([lo, hi])
+    tlb1, tlb2 = [], []
+    for kw, locator, formatter, locs, ticks in (
+            (axis._major_tick_kw, axis.get_major_locator(), axis.major.formatter, axis.get_majorticklocs, "majorTicks"),
+            (axis._minor_tick_kw, axis.get_minor_locator(), axis.minor.formatter, axis.get_minorticklocs, "minorTicks")):
+        if not axis._tick_group_visible(kw) or isinstance(locator, NullLocator):
+            continue
+        locs = locs()
+        labels = formatter.format_ticks(locs)
+        tick = getattr(axis, ticks)[0]
+        measure = axis.axis_name == "x" and axis.major.formatter.get_offset()  # an x offset text: below the labels
+        for loc, label in zip(locs, labels):
+            try:
+                loc_t = axis.get_transform().transform(loc)
+            except AssertionError:  # a masked value of some scales (as Axis._update_ticks)
+                continue
+            if not mtransforms._interval_contains_close(interval_t, loc_t):
+                continue
+            tick.update_position(loc)
+            tick.label1.set_text(label)
+            tick.label2.set_text(label)
+            if measure:
+                for lab, out in ((tick.label1, tlb1), (tick.label2, tlb2)):
+                    if lab.get_visible() and lab.get_in_layout():
+                        out.append(lab.get_window_extent(renderer))
+            tick.draw(renderer)
+    axis._update_label_position(renderer)  # a no-op where _fit placed the label (set_label_coords)
+    axis.label.draw(renderer)
+    axis._update_offset_text_position(tlb1, tlb2)
+    axis.offsetText.set_text(axis.major.formatter.get_offset())
+    axis.offsetText.draw(renderer)
+    renderer.close_group("matplotlib.axis")
+    axis.stale = False
+
+
 def _cells(ax, values, x_edges=None, y_edges=None, **kwargs):
     """``values`` (rows x columns) as coloured cells, row 0 at the top: what ``ax.imshow(values,
     interpolation="nearest")`` draws (cells centred on the integers, or between ``x_edges`` / ``y_edges``), as a
@@ -416,7 +510,7 @@ def index_bars(indices, which: str = "G"):
                 vals = sub[sub["model"] == m].set_index("source").loc[srcs, which].to_numpy()
                 _bars(ax, xpos + (m_i - (len(models) - 1) / 2) * width, vals, width, label=m,
                       facecolor=MODEL_COLORS.get(m, "#555555"))
-            ax.set_xticks(xpos, srcs, rotation=45 if len(srcs) <= 20 else 90)
+            _set_ticks(ax.xaxis, xpos, srcs, rotation=45 if len(srcs) <= 20 else 90)
             ax.axhline(0, color="k", lw=0.6)
             unit = unit_of(d, g) if which == "G" else f"({unit_of(d, g)})²"
             ax.set_title(f"{which}_{d}, {g} sources")
@@ -464,7 +558,7 @@ def design_bars(design):
                 ["mean_error_mm"].iloc[0] for m, e in combos]
         bars = ax.bar(xpos + (i - 1) * width, vals, width, label=s, color=SCENARIO_COLORS[s])
         ax.bar_label(bars, fmt="%.3g", fontsize=FONT)
-    ax.set_xticks(xpos, [f"{m}\n{e}" for m, e in combos])
+    _set_ticks(ax.xaxis, xpos, [f"{m}\n{e}" for m, e in combos])
     ax.set_ylabel("mean position error [mm]")
     ax.set_title("Precision design (paper Fig. 14)")
     ax.legend(fontsize=FONT, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # off the bars
@@ -503,9 +597,9 @@ def si_map(result, workspace, direction: str | None = None):
         ax.set_title(f"{result.sources[j]} [{UNIT[result.groups[j]]}]", fontsize=FONT)
         # every panel spans the same workspace: x ticks on the lowest panel of a column, z on the first column
         if j + ncol < n:
-            ax.set_xticks([])
+            _set_ticks(ax.xaxis, [])
         if j % ncol:
-            ax.set_yticks([])
+            _set_ticks(ax.yaxis, [])
         ax.tick_params(labelsize=FONT)
         ax.locator_params(axis="both", nbins=3)
         cb = fig.colorbar(im, cax=ax.inset_axes([1.05, 0.0, 0.06, 1.0]))  # one scale per source
@@ -577,6 +671,7 @@ def save_png(fig, path, dpi: int = DPI) -> None:
     fig.set_dpi(dpi)
     for ax in fig.axes:  # the figure is final: no tick objects for the locations outside the view
         _fix_ticks(ax)
+        _one_tick_each(ax)
     canvas.draw()
     rgb = Image.frombytes("RGB", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBX")  # alpha dropped
     img = rgb.quantize(256, method=Image.Quantize.FASTOCTREE)
@@ -771,7 +866,7 @@ def sobol_bars(gsa, aggregation: str = "gamboa"):
             _bars(ax, xpos + (c - (len(combos) - 1) / 2) * width, s["value"], width, err=s["conf"], errors=errors,
                   facecolor=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx == "ST" else 0.55, label=f"{m} {idx}")
         _error_bars(ax, errors, capsize=2)
-        ax.set_xticks(xpos, srcs, rotation=45)
+        _set_ticks(ax.xaxis, xpos, srcs, rotation=45)
         ax.set_ylabel(f"Sobol index ({out})")
         ax.set_ylim(bottom=0)
         ax.grid(axis="y", alpha=0.3)
@@ -929,8 +1024,8 @@ def rank_chart(ranking, ax=None):
             if groups[i] != groups[i - 1]:
                 a.axhline(i - 0.5, color="k", lw=1.5)
         labels = [f"{meth} (in group)" if unit_group_method(meth) else meth for meth in methods]
-        a.set_xticks(range(len(methods)), labels, rotation=45, ha="right", fontsize=9)
-        a.set_yticks(range(len(srcs)), [f"{s} ({g[:3]})" for s, g in zip(srcs, groups)], fontsize=9)
+        _set_ticks(a.xaxis, range(len(methods)), labels, rotation=45, ha="right", fontsize=9)
+        _set_ticks(a.yaxis, range(len(srcs)), [f"{s} ({g[:3]})" for s, g in zip(srcs, groups)], fontsize=9)
         a.set_title(f"{m}: rank (1 = most important; G/VG within the unit group, others over all sources; "
                     f"'=' tie, '?' not resolved)", fontsize=9)
     if ax is None:
@@ -978,8 +1073,8 @@ def agreement_heatmap(agreement, ax=None):
             ax.axhline(i - 0.5, color="k", lw=1.2)
             ax.axvline(i - 0.5, color="k", lw=1.2)
     labels = [f"{m} · {meth}" for m, meth in combos]
-    ax.set_xticks(range(n), labels, rotation=60, ha="right", fontsize=FONT)
-    ax.set_yticks(range(n), labels, fontsize=FONT)
+    _set_ticks(ax.xaxis, range(n), labels, rotation=60, ha="right", fontsize=FONT)
+    _set_ticks(ax.yaxis, range(n), labels, fontsize=FONT)
     cb = fig.colorbar(im, cax=ax.inset_axes([1.04, 0.0, 0.04, 1.0]))
     cb.set_label("Kendall τ (tau-b)", fontsize=FONT)
     cb.ax.tick_params(labelsize=FONT)
@@ -1042,7 +1137,7 @@ def tornado(contributors, ax=None):
         _bars(a, y - h / 2 if has_sobol else y, sub["linear"], h, horizontal=True, facecolor="#aaaaaa",
               edgecolor="k", linewidth=0.4,
               label=f"linear share of the variance J²σ²/ΣJ²σ² (components); sum {lin_total:.2f}")
-        a.set_yticks(y, sub["source"], fontsize=9)
+        _set_ticks(a.yaxis, y, sub["source"], fontsize=9)
         a.tick_params(axis="x", labelsize=9)
         a.set_xlim(left=0)
         a.axvline(0, color="k", lw=0.6)
@@ -1318,7 +1413,7 @@ def calibration_errors(calibration):
         low = vals[np.isfinite(vals) & (vals > 0)]
         if low.size:  # every bar visibly above the axis bottom
             ax.set_ylim(bottom=float(low.min()) / 3)
-        ax.set_xticks(xpos, ["mean", "RMS", "P95", "max"])
+        _set_ticks(ax.xaxis, xpos, ["mean", "RMS", "P95", "max"])
         ax.set_ylabel(f"{g} error norm [{unit}]", fontsize=FONT)
         ax.tick_params(labelsize=FONT)
         ax.grid(axis="y", alpha=0.3, which="both")
@@ -1359,7 +1454,7 @@ def calibration_sweep_plot(sweep, stat="rms"):
         ax.set_xscale("log")
         ax.set_yscale("log")
         ns = sorted(dict.fromkeys(sub["n_poses"].astype(int)))
-        ax.set_xticks(ns, [str(n) for n in ns])
+        _set_ticks(ax.xaxis, ns, [str(n) for n in ns])
         ax.set_xlabel("measurement poses", fontsize=FONT)
         ax.set_ylabel(f"{stat.upper()} residual, {g} [{unit}]", fontsize=FONT)
         ax.tick_params(labelsize=FONT)
@@ -1398,7 +1493,7 @@ def calibration_gsa_plot(gsa, model=None, top=20):
                   err=c.loc[shown, stage].to_numpy(dtype=float), horizontal=True, error_kw={"lw": 0.8},
                   facecolor=MODEL_COLORS.get(model, "#555555"), alpha=alpha, edgecolor="k", linewidth=0.4,
                   label=f"{stage} calibration")
-        ax.set_yticks(y, shown)
+        _set_ticks(ax.yaxis, y, shown)
         ax.set_xlabel(f"ST of the {g} error norm (Gamboa over the workspace)", fontsize=FONT)
         ax.tick_params(labelsize=FONT)
         ax.grid(axis="x", alpha=0.3)
@@ -1445,7 +1540,7 @@ def allocation_bars(allocation, whatif, target_level=None):
             ax.annotate(b, (xi, fi), ha="center", va="bottom" if fi >= 1 else "top", fontsize=FONT)
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_yscale("log")
-    ax.set_xticks(x, list(a["source"]), rotation=60, ha="right", fontsize=FONT)
+    _set_ticks(ax.xaxis, x, list(a["source"]), rotation=60, ha="right", fontsize=FONT)
     ax.set_ylabel("tolerance after / before", fontsize=FONT)
     ax.set_title(f"allocated tolerances ({a['model'].iloc[0]})", fontsize=FONT + 1)
     ax.tick_params(labelsize=FONT)
@@ -1536,7 +1631,7 @@ def efast_delta_bars(gsa, output: str = "norm"):
                   errors=errors, facecolor=MODEL_COLORS.get(m, "#555555"), alpha=1.0 if idx != "S1" else 0.55,
                   label=f"{m} {'δ' if idx == 'delta' else idx}")
         _error_bars(a, errors, capsize=2)
-        a.set_xticks(xpos, srcs, rotation=45)
+        _set_ticks(a.xaxis, xpos, srcs, rotation=45)
         a.set_ylabel(f"{'eFAST' if meth == 'efast' else 'delta'} index ({output})")
         a.set_ylim(bottom=0)
         a.grid(axis="y", alpha=0.3)
