@@ -695,6 +695,36 @@ def test_one_tick_draws_what_matplotlib_draws(monkeypatch):
     assert lean == own
 
 
+def test_remembered_text_layouts_draw_what_matplotlib_draws():
+    """The figures' renderer (plotting._renderer_class) reuses glyph layouts and text sizes across figures: two
+    figures sharing texts (plain, rotated, multi-line, math, a legend) give the PNGs matplotlib's own renderer
+    gives, byte for byte, the second drawn from what the first left in the caches."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    def png(own, k):
+        fig, ax = plotting._subplots(figsize=(4, 3))
+        if own:
+            FigureCanvasAgg(fig)
+        ax.plot([0, 1, 2], [k, 2, 1], label="phi11 [mm/rad]")
+        ax.set_title(f"G_x, length sources\nmodel {k}")
+        ax.set_xlabel(r"$\sigma_\mu$ [mm]")
+        plotting._set_ticks(ax.xaxis, [0, 1, 2], ["La1", "Lb1", "phi11"], rotation=45, ha="right")
+        ax.text(1, 1.5, "0.25", rotation=30)
+        ax.legend()
+        plotting._fit(fig)
+        buf = io.BytesIO()
+        plotting.save_png(fig, buf)
+        assert isinstance(fig.canvas.get_renderer(), plotting._renderer_class()) is not own
+        return buf.getvalue()
+
+    plotting._glyph_layout.cache_clear()
+    cached = [png(False, k) for k in (1, 2)]
+    assert plotting._glyph_layout.cache_info().hits > 0
+    assert cached == [png(True, k) for k in (1, 2)]
+
+
 def _masked_wall(text: str) -> str:
     return re.sub(r"wall time of the run(</td><td>| )[0-9.]+ s", r"wall time of the run\1T s", text)
 

@@ -53,12 +53,69 @@ STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10, "xtick.lab
 def _figure(figsize=None) -> Figure:
     """A Figure at :data:`DPI` on its own Agg canvas: it belongs to no backend or global state, and is laid
     out and drawn by one renderer at the resolution it is saved at (:func:`save_png`)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
     fig = Figure(figsize=figsize, dpi=DPI)
-    FigureCanvasAgg(fig)
+    _canvas_class()(fig)
     fig._kinsens_layout = True  # laid out by _fit
     return fig
+
+
+@functools.cache
+def _canvas_class():
+    """``FigureCanvasAgg`` drawing with :func:`_renderer_class`'s renderer."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer_class = _renderer_class()
+
+    class Canvas(FigureCanvasAgg):
+        def get_renderer(self):  # FigureCanvasAgg.get_renderer, with the renderer below
+            key = (*self.get_width_height(physical=True), self.figure.dpi)
+            if self._lastKey != key:
+                self.renderer = renderer_class(*key)
+                self._lastKey = key
+            return self.renderer
+
+    return Canvas
+
+
+@functools.cache
+def _renderer_class():
+    """``RendererAgg`` that remembers, across figures, the glyph layout of every text it draws and the size of
+    every text it measures: matplotlib lays each text out again (~0.3 ms) in every figure, and the flagship's
+    figures draw 1,458 texts of which 336 differ. The same glyphs at the same places are drawn, so the pixels
+    are the same; where this matplotlib lacks the (private) layout call, it draws as matplotlib does."""
+    from matplotlib.backends.backend_agg import RendererAgg, get_hinting_flag
+    from matplotlib.ft2font import FT2Font
+
+    cached = hasattr(FT2Font, "_layout") and hasattr(RendererAgg, "_draw_text_glyphs_and_boxes")
+
+    class Renderer(RendererAgg):
+        def draw_text(self, gc, x, y, s, prop, angle, ismath=False, mtext=None):  # RendererAgg.draw_text
+            if ismath or not cached:
+                return super().draw_text(gc, x, y, s, prop, angle, ismath, mtext)
+            font = self._prepare_font(prop)
+            size = prop.get_size_in_points()
+            layout = (s, get_hinting_flag(), mtext.get_fontfeatures() if mtext is not None else None,
+                      mtext.get_language() if mtext is not None else None)
+            try:
+                items = _glyph_layout(font, size, self.dpi, *layout)
+            except TypeError:  # features or language unhashable (a list): laid out here
+                items = _glyph_layout.__wrapped__(font, size, self.dpi, *layout)
+            self._draw_text_glyphs_and_boxes(
+                gc, x, y, angle, ((it.ft_object, size, it.glyph_index, 0, 1, it.x, it.y) for it in items), [])
+
+        def get_text_width_height_descent(self, s, prop, ismath):
+            if ismath == "TeX":
+                return super().get_text_width_height_descent(s, prop, ismath)
+            return _text_metrics(s, prop, self.dpi, ismath, matplotlib.rcParams["text.hinting"],
+                                 matplotlib.rcParams["text.hinting_factor"])
+
+    return Renderer
+
+
+@functools.lru_cache(maxsize=8192)
+def _glyph_layout(font, size, dpi, s, flags, features, language) -> list:
+    """The glyphs of ``s`` and their offsets in ``font`` (set to ``size`` pt at ``dpi`` by the caller)."""
+    return font._layout(s, flags=flags, features=features, language=language)
 
 
 def _subplots(*args, figsize=None, **kwargs):
@@ -94,12 +151,17 @@ def _text_wh(s: str, prop, dpi: float) -> tuple[float, float]:
     return w / dpi, h / dpi
 
 
-@functools.lru_cache(maxsize=16384)
 def _line_metrics(line: str, prop, dpi: float, hinting, hinting_factor) -> tuple[float, float, float]:
     """Width, height and descent (pixels) of one line of text, as the Agg renderer measures it."""
     from matplotlib import cbook
 
-    return _metrics_renderer(dpi).get_text_width_height_descent(line, prop, ismath=cbook.is_math_text(line))
+    return _text_metrics(line, prop, dpi, cbook.is_math_text(line), hinting, hinting_factor)
+
+
+@functools.lru_cache(maxsize=16384)
+def _text_metrics(s: str, prop, dpi: float, ismath, hinting, hinting_factor) -> tuple[float, float, float]:
+    """``RendererAgg.get_text_width_height_descent`` (pixels) at ``dpi``, with the hinting settings given."""
+    return _metrics_renderer(dpi).get_text_width_height_descent(s, prop, ismath)
 
 
 def _box(text, s=None) -> tuple[float, float]:
@@ -667,7 +729,7 @@ def save_png(fig, path, dpi: int = DPI) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from PIL import Image
 
-    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else _canvas_class()(fig)
     fig.set_dpi(dpi)
     for ax in fig.axes:  # the figure is final: no tick objects for the locations outside the view
         _fix_ticks(ax)
