@@ -259,7 +259,7 @@ poses = {poses}
 
 
 @pytest.mark.parametrize("file,extra,poses,match", [
-    ("nope.urdf", "", 20, r"\[mechanism\] invalid geometry for 'urdf': .*nope.urdf: no such URDF file"),
+    ("nope.urdf", "", 20, r"\[mechanism\] cannot build mechanism 'urdf': .*nope.urdf: no such URDF file"),
     ("broken.urdf", "", 20, r"\[mechanism\] .*broken.urdf: not a well-formed URDF"),
     ("toy.urdf", 'tip_link = "nowhere"', 20, r"\[mechanism\] .*tip_link 'nowhere' is not a link of the URDF"),
     ("toy.urdf", 'base_link = "link_3"\ntip_link = "link_1"', 20,

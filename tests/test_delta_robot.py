@@ -37,6 +37,13 @@ def test_registered_with_closed_loop_only(delta):
         delta.perturbed_position("chain-sum", delta.example_poses(), np.zeros((1, 18)))
 
 
+def test_describe_names_every_dimension(delta):
+    """The mechanism line of the report: leg angles named where they are not the symmetric default."""
+    assert "leg_angles" not in delta.describe()
+    d = Delta(leg_angles=(5.0, 118.0, 244.0)).describe()
+    assert d.endswith("leg_angles=[5, 118, 244])")
+
+
 @pytest.mark.parametrize("kw", [{}, {"base_radius": 200.0, "platform_radius": 45.0, "arm": 180.0,
                                       "forearm": 420.0, "leg_angles": (5.0, 118.0, 244.0)}])
 def test_jacobian_equals_central_differences(kw):

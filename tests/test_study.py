@@ -67,7 +67,7 @@ BAD = [
     (_edit('type = "par2"', 'type = "hexapod"'), r"\[mechanism\] type must be one of '3-rpr', 'delta', 'gough-stewart', 'par2', 'serial-dh', 'urdf', 'vector-chain'"),
     (_edit('"phi22"]', '"phi99"]'), r"\[design\] vital names an unknown source 'phi99'. Allowed: La1, Lb1"),
     (_edit("La = 400.0", "Lx = 400.0"), r"\[mechanism\] Lx is not a parameter of mechanism 'par2'. Allowed: La, Lb"),
-    (_edit("La = 400.0", "La = -400.0"), r"\[mechanism\] invalid geometry for 'par2': The 'La1' parameter"),
+    (_edit("La = 400.0", "La = -400.0"), r"\[mechanism\] cannot build mechanism 'par2': The 'La1' parameter"),
     (_edit("reduce_factor = 10", "reduce_factor = 10\nfoo = 1"), r"\[design\] foo is an unknown key. Allowed keys:"),
     (EXAMPLE + "\n[extra]\na = 1\n", r"\[extra\] unknown section"),
     (_edit('models = ["chain-sum", "closed-loop"]', 'models = ["chain-sum", "exact"]'),

@@ -185,8 +185,10 @@ class Delta(Mechanism):
 
     def describe(self):
         g = self._g
+        angles = [g[f"leg_angle{i + 1}_deg"] for i in range(3)]
+        legs = "" if angles == [0.0, 120.0, 240.0] else f", leg_angles=[{', '.join(f'{a:g}' for a in angles)}]"
         return (f"delta(base_radius={g['base_radius']:.4g}, platform_radius={g['platform_radius']:.4g}, "
-                f"arm={g['arm']:g}, forearm={g['forearm']:g})")
+                f"arm={g['arm']:g}, forearm={g['forearm']:g}{legs})")
 
     @property
     def home_point(self) -> np.ndarray:

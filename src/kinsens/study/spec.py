@@ -368,7 +368,7 @@ def build_mechanism(kind: str, kwargs: dict, path="<study>"):
         msg = " ".join(str(exc).split())
         if len(msg) > 300:
             msg = msg[:295] + " ..."
-        raise StudyError(path, "mechanism", f"invalid geometry for '{kind}': {msg}") from None
+        raise StudyError(path, "mechanism", f"cannot build mechanism '{kind}': {msg}") from None
 
 
 def parse_study(text: str, path="<string>") -> StudySpec:
