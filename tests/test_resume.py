@@ -106,6 +106,8 @@ def test_sigkilled_cli_run_resumes_with_byte_identical_csvs(tmp_path, flag_clean
     t_resumed = time.perf_counter() - t0
     assert r.returncode == 0, r.stderr
     assert "resumed:" in r.stderr and "Monte-Carlo pose ranges reused" in r.stderr
+    # said when the Monte-Carlo stage ends, before the stages after it
+    assert r.stderr.index("monte_carlo done") < r.stderr.index("resumed:") < r.stderr.index("compare done")
     assert not ck.exists()  # removed once the report is written
     for f in sorted(clean.glob("*.csv*")):
         assert f.read_bytes() == (killed / f.name).read_bytes(), f.name

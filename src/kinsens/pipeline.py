@@ -749,8 +749,6 @@ def run_study(spec, *, out=None, n_jobs=None, backend=None, scheduler=None, quie
             ckpt.remove()
         ctx = _compute(spec, cfg, t0, quick=quick, scheduler=scheduler, checkpoint=ckpt,
                        during_monte_carlo=_import_report_modules if figures else None)
-        if ckpt.reused:
-            log(f"resumed: {ckpt.reused} of {ckpt.total} Monte-Carlo pose ranges reused from {ckpt.folder}")
         ctx.out = write_outputs(ctx, dest, figures=figures, log=None if quiet else log)
         ckpt.remove()  # a completed run leaves no checkpoint
     return ctx
@@ -879,6 +877,9 @@ def _compute(spec, cfg: MCConfig, t0: float, *, quick: bool, scheduler, checkpoi
                 if client is not None:
                     client.close()
             side.raise_error()
+        if log is not None and checkpoint is not None and checkpoint.reused:  # said where it happened
+            log(f"resumed: {checkpoint.reused} of {checkpoint.total} Monte-Carlo pose ranges reused from "
+                f"{checkpoint.folder}")
     with _Stage(timings, "compare", log, "rankings, verdict, design review"):
         _compare(ctx, light)
     if spec.allocation and not light:
