@@ -740,16 +740,16 @@ def save_png(fig, path, dpi: int = DPI) -> None:
     img.save(path, format="png", dpi=(dpi, dpi))
 
 
-#: CPU time (s) of the flagship's figures, rounded, by file-stem prefix (others: 0.3): the processes of
-#: :func:`render_figures` take the dearest first, so that the last figure taken is a cheap one
-FIGURE_COST = {"fig_SI_map": 0.9, "fig_rank_chart": 0.85, "fig_agreement": 0.85, "fig_sobol": 0.7,
-               "fig_convergence": 0.55, "fig_error_histograms": 0.55, "fig_G": 0.45, "fig_VG": 0.45,
-               "fig_tornado": 0.4, "fig_p95_map": 0.35, "fig_tolerance_stack": 0.3, "fig_morris": 0.25,
-               "fig_points": 0.25, "fig_dominant_source": 0.25, "fig_precision_design": 0.2, "fig_sketch": 0.15}
+#: CPU time (s) of the flagship's figures (build and save, one warm process), rounded, by file-stem prefix (others:
+#: 0.2): the processes of :func:`render_figures` take the dearest first, so that the last figure taken is a cheap one
+FIGURE_COST = {"fig_SI_map": 0.6, "fig_rank_chart": 0.6, "fig_agreement": 0.35, "fig_VG": 0.35,
+               "fig_convergence": 0.35, "fig_sobol": 0.3, "fig_error_histograms": 0.3, "fig_G": 0.2,
+               "fig_tornado": 0.17, "fig_p95_map": 0.16, "fig_tolerance_stack": 0.15, "fig_morris": 0.13,
+               "fig_points": 0.12, "fig_dominant_source": 0.12, "fig_precision_design": 0.1, "fig_sketch": 0.07}
 
 
 def _cost(name: str) -> float:
-    return max((c for p, c in FIGURE_COST.items() if name.startswith(p)), default=0.3)
+    return max((c for p, c in FIGURE_COST.items() if name.startswith(p)), default=0.2)
 
 
 class FigureError(RuntimeError):
