@@ -153,6 +153,10 @@ def test_summary_verdict_and_numbers_trace_to_csvs(mc):
     verdict = pd.read_csv(ctx.out / "verdict.csv").set_index(["model", "method"])
     row = verdict.loc[("closed-loop", "G_norm")]
     assert f"closed-loop · G_norm: confirmed {row['n_confirmed']} of {row['k']}" in summary
+    # every Monte-Carlo method's verdict is listed, Morris too, not only the reference method's
+    for (model, method), r in verdict.iterrows():
+        if method in ("sobol_ST", "sobol_ST_norm", "morris", "efast_ST", "delta"):
+            assert f"{model} · {method}: confirmed {r['n_confirmed']} of {r['k']}" in summary, (model, method)
     contrib = pd.read_csv(ctx.out / "contributors.csv")
     frac = contrib[contrib["model"] == "chain-sum"]["p_meet_all_poses"].iloc[0]
     assert f"{100 * frac:.1f} % of machines meet the spec" in summary

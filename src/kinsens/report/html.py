@@ -543,13 +543,19 @@ def _verdict_sentence(row, ctx=None, model=None, method=None) -> str:
     return s + f" — {row.status}{why}"
 
 
-def _verdict_rows(ctx, model: str):
+#: the further Monte-Carlo verdicts the report and the summary list after the reference method's, where run
+OTHER_MC_METHODS = ("sobol_ST_norm", "morris", "efast_ST", "delta")
+
+
+def _verdict_rows(ctx, model: str, others: bool = False):
+    """(method, verdict.csv row) of ``model``: the paper's indices and the reference method, then (``others``)
+    :data:`OTHER_MC_METHODS` where they were run."""
     v = ctx.frames.get("verdict")
     if v is None:
         return []
     sub = v[v["model"] == model].set_index("method", drop=False)
     out = []
-    for m in (*PAPER_METHODS, MC_METHOD):
+    for m in (*PAPER_METHODS, MC_METHOD, *(OTHER_MC_METHODS if others else ())):
         if m in sub.index:
             out.append((m, sub.loc[m]))
     return out
@@ -920,7 +926,8 @@ def _sec_verdict(d: _Doc, ctx) -> None:
         head = [f"the paper's own index {m} confirms {int(rows[m].n_confirmed)}" for m in PAPER_METHODS if m in rows]
         if MC_METHOD in rows:
             head.append(f"Sobol ST of the exact error confirms {int(rows[MC_METHOD].n_confirmed)}")
-        sub = "".join(f"<li>{_e(m)}: {_e(_verdict_sentence(row, ctx, model, m))}.</li>" for m, row in vr)
+        sub = "".join(f"<li>{_e(m)}: {_e(_verdict_sentence(row, ctx, model, m))}.</li>"
+                      for m, row in _verdict_rows(ctx, model, others=True))
         items.append(f"<li><b>{_e(model)}</b>: of the {k} claimed vital sources, {_e(', '.join(head))} "
                      f"(verdict.csv).<ul>{sub}</ul></li>")
     zc = zero_columns(f["indices"])
@@ -1283,7 +1290,7 @@ def summary_text(ctx, folder: Path | None = None, manifest: dict | None = None) 
                 L.append(f"- {model}: no Sobol index is defined (machines fail to assemble; errors.csv n_failed)")
     L += ["", f"## Verdict on the claimed vital set ({_list(claimed)}; verdict.csv)", ""]
     for model in spec.models:
-        for m, row in _verdict_rows(ctx, model):
+        for m, row in _verdict_rows(ctx, model, others=True):
             L.append(f"- {model} · {m}: {_verdict_sentence(row, ctx, model, m)}")
     for model, srcs in (zero_columns(f["indices"]).items() if "indices" in f else []):
         hit = [s for s in srcs if s in claimed]
