@@ -691,12 +691,31 @@ def test_one_tick_draws_what_matplotlib_draws(monkeypatch):
         return fig, buf.getvalue()
 
     fig, lean = build()
-    assert all(len(ax.xaxis.__dict__.get("majorTicks", ())) <= 1 for ax in fig.axes)  # no Tick per location
-    monkeypatch.setattr(plotting, "_one_tick_each", lambda ax: None)
-    monkeypatch.setattr(plotting, "_set_ticks", lambda axis, locs, labels=None, **kw: axis.set_ticks(locs, labels, **kw))
-    fig, own = build()
+    if plotting._one_tick_supported():  # matplotlib 3.11: no Tick per location
+        assert all(len(ax.xaxis.__dict__.get("majorTicks", ())) <= 1 for ax in fig.axes)
+    assert not any("draw" in a.__dict__ for ax in fig.axes for a in (ax.xaxis, ax.yaxis))  # the draw is restored
+    with monkeypatch.context() as mp:
+        mp.setattr(plotting, "_one_tick_each", lambda ax: [])
+        mp.setattr(plotting, "_set_ticks", lambda axis, locs, labels=None, **kw: axis.set_ticks(locs, labels, **kw))
+        fig, own = build()
     assert len(fig.axes[0].xaxis.majorTicks) == 4  # matplotlib's path made its Ticks
     assert lean == own
+
+    # an axis whose Ticks exist already (a caller's axes, drawn once): every one is styled, and a label styled
+    # after a save is drawn in the next one
+    fig, ax = plotting._subplots(figsize=(3, 2))
+    ax.plot(range(5))
+    ax.get_xticklabels()  # makes the Ticks
+    plotting._set_ticks(ax.xaxis, range(5), list("abcde"), rotation=60)
+    assert [t.label1.get_rotation() for t in ax.xaxis.majorTicks[:5]] == [60.0] * 5
+    plotting.save_png(fig, io.BytesIO())
+    ax.get_xticklabels()[2].set_color("red")
+    a, b = io.BytesIO(), io.BytesIO()
+    plotting.save_png(fig, a)
+    with monkeypatch.context() as mp:
+        mp.setattr(plotting, "_one_tick_each", lambda ax: [])
+        plotting.save_png(fig, b)
+    assert a.getvalue() == b.getvalue()
 
 
 def test_remembered_text_layouts_draw_what_matplotlib_draws():
@@ -723,10 +742,17 @@ def test_remembered_text_layouts_draw_what_matplotlib_draws():
         assert isinstance(fig.canvas.get_renderer(), plotting._renderer_class()) is not own
         return buf.getvalue()
 
+    import matplotlib
+    from matplotlib.ft2font import FT2Font
+
     plotting._glyph_layout.cache_clear()
     cached = [png(False, k) for k in (1, 2)]
-    assert plotting._glyph_layout.cache_info().hits > 0
+    if hasattr(FT2Font, "_layout"):  # matplotlib 3.11: the layouts are remembered
+        assert plotting._glyph_layout.cache_info().hits > 0
     assert cached == [png(True, k) for k in (1, 2)]
+    # the sizes are keyed by the font a family resolves to: another font for 'sans-serif' is measured again
+    with matplotlib.rc_context({"font.sans-serif": ["DejaVu Sans Mono"]}):
+        assert png(False, 1) == png(True, 1) != cached[0]
 
 
 def _masked_wall(text: str) -> str:

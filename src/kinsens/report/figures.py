@@ -8,6 +8,7 @@ import math
 
 import matplotlib
 import numpy as np
+from matplotlib.artist import allow_rasterization
 from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
@@ -83,6 +84,8 @@ def _renderer_class():
     every text it measures: matplotlib lays each text out again (~0.3 ms) in every figure, and the flagship's
     figures draw 1,458 texts of which 336 differ. The same glyphs at the same places are drawn, so the pixels
     are the same; where this matplotlib lacks the (private) layout call, it draws as matplotlib does."""
+    import threading
+
     from matplotlib.backends.backend_agg import RendererAgg, get_hinting_flag
     from matplotlib.ft2font import FT2Font
 
@@ -90,7 +93,9 @@ def _renderer_class():
 
     class Renderer(RendererAgg):
         def draw_text(self, gc, x, y, s, prop, angle, ismath=False, mtext=None):  # RendererAgg.draw_text
-            if ismath or not cached:
+            # the main thread only: matplotlib keeps a font per thread (FT2Font is not thread-safe), and the
+            # layouts hold their fonts (and font files) open
+            if ismath or not cached or threading.current_thread() is not threading.main_thread():
                 return super().draw_text(gc, x, y, s, prop, angle, ismath, mtext)
             font = self._prepare_font(prop)
             size = prop.get_size_in_points()
@@ -106,8 +111,7 @@ def _renderer_class():
         def get_text_width_height_descent(self, s, prop, ismath):
             if ismath == "TeX":
                 return super().get_text_width_height_descent(s, prop, ismath)
-            return _text_metrics(s, prop, self.dpi, ismath, matplotlib.rcParams["text.hinting"],
-                                 matplotlib.rcParams["text.hinting_factor"])
+            return _text_metrics(s, prop, self.dpi, ismath)
 
     return Renderer
 
@@ -133,7 +137,7 @@ _PT = 1.0 / 72.0  # in per pt
 
 
 @functools.lru_cache(maxsize=8)
-def _metrics_renderer(dpi: float):
+def _metrics_renderer(dpi: float, rc_key=()):
     from matplotlib.backends.backend_agg import RendererAgg
 
     return RendererAgg(8, 8, dpi)
@@ -141,9 +145,8 @@ def _metrics_renderer(dpi: float):
 
 def _text_wh(s: str, prop, dpi: float) -> tuple[float, float]:
     """Width and height (in) of the box matplotlib draws the text ``s`` in (one or more lines, unrotated)."""
-    key = (prop, dpi, matplotlib.rcParams["text.hinting"], matplotlib.rcParams["text.hinting_factor"])
-    _, lp_h, lp_d = _line_metrics("lp", *key)
-    lines = [_line_metrics(line, *key) if line else (0.0, 0.0, 0.0) for line in s.split("\n")]
+    _, lp_h, lp_d = _line_metrics("lp", prop, dpi)
+    lines = [_line_metrics(line, prop, dpi) if line else (0.0, 0.0, 0.0) for line in s.split("\n")]
     w = max(m[0] for m in lines)
     h = max(lines[0][1], lp_h)
     for _, lh, ld in lines[1:]:
@@ -151,17 +154,30 @@ def _text_wh(s: str, prop, dpi: float) -> tuple[float, float]:
     return w / dpi, h / dpi
 
 
-def _line_metrics(line: str, prop, dpi: float, hinting, hinting_factor) -> tuple[float, float, float]:
+def _line_metrics(line: str, prop, dpi: float) -> tuple[float, float, float]:
     """Width, height and descent (pixels) of one line of text, as the Agg renderer measures it."""
     from matplotlib import cbook
 
-    return _text_metrics(line, prop, dpi, cbook.is_math_text(line), hinting, hinting_factor)
+    return _text_metrics(line, prop, dpi, cbook.is_math_text(line))
+
+
+def _text_metrics(s: str, prop, dpi: float, ismath) -> tuple[float, float, float]:
+    """``RendererAgg.get_text_width_height_descent`` (pixels) at ``dpi``, remembered: keyed also by the font
+    files ``prop`` resolves to and the rcParams the measure reads (a ``FontProperties`` names a generic family
+    such as 'sans-serif', which the rcParams map to a font)."""
+    from matplotlib import font_manager
+
+    rc = matplotlib.rcParams
+    find = getattr(font_manager.fontManager, "_find_fonts_by_props", None)
+    fonts = tuple(find(prop)) if find is not None else (font_manager.findfont(prop),)
+    return _measured(s, prop, dpi, ismath, fonts, rc["text.hinting"], rc["text.hinting_factor"],
+                     rc["text.kerning_factor"], rc["mathtext.fontset"])
 
 
 @functools.lru_cache(maxsize=16384)
-def _text_metrics(s: str, prop, dpi: float, ismath, hinting, hinting_factor) -> tuple[float, float, float]:
-    """``RendererAgg.get_text_width_height_descent`` (pixels) at ``dpi``, with the hinting settings given."""
-    return _metrics_renderer(dpi).get_text_width_height_descent(s, prop, ismath)
+def _measured(s, prop, dpi, ismath, *rc_key) -> tuple[float, float, float]:
+    # a renderer per font setting: its mathtext parser remembers parses by FontProperties, not by font files
+    return _metrics_renderer(dpi, rc_key).get_text_width_height_descent(s, prop, ismath)
 
 
 def _box(text, s=None) -> tuple[float, float]:
@@ -393,21 +409,33 @@ def _fix_ticks(ax) -> None:
         _fix_ticks(child)
 
 
-def _one_tick_each(ax) -> None:
-    """Have every axis of ``ax`` (and of its inset axes) draw all its ticks with one Tick object.
+def _one_tick_each(ax) -> list:
+    """Have every axis of ``ax`` (and of its inset axes) draw all its ticks with one Tick object; returns the
+    axes switched (:func:`save_png` switches them back after its draw).
 
     matplotlib's ``Axis.draw`` makes a Tick (three lines, two texts, ~1 ms to create) per location and measures
     every tick label for the axis label's place. :func:`_draw_axis` moves the axis' first Tick, which every other
     one copies its properties from (``Axis._copy_tick_props``), to each location in turn and draws it there: the
     same artists drawn in the same order, so the pixels are the same. An axis whose ticks were made one by one
-    (a caller may have styled one) is left to matplotlib."""
+    (a caller may have styled one), or of a class with its own ``draw`` (3D), is left to matplotlib."""
+    from matplotlib.axis import Axis
+
     if not _one_tick_supported():
-        return
+        return []
+    switched = []
     for axis in (ax.xaxis, ax.yaxis):
-        if len(axis.__dict__.get("majorTicks", ())) <= 1 and len(axis.__dict__.get("minorTicks", ())) <= 1:
+        if (type(axis).draw is Axis.draw and "draw" not in axis.__dict__ and _ticks_made(axis) <= 1
+                and len(axis.__dict__.get("minorTicks", ())) <= 1):
             axis.draw = functools.partial(_draw_axis, axis)
+            switched.append(axis)
     for child in getattr(ax, "child_axes", []):
-        _one_tick_each(child)
+        switched += _one_tick_each(child)
+    return switched
+
+
+def _ticks_made(axis) -> int:
+    """How many major Ticks ``axis`` holds (0 before matplotlib makes the first)."""
+    return len(axis.__dict__.get("majorTicks", ()))
 
 
 def _set_ticks(axis, locs, labels=None, **kwargs) -> None:
@@ -418,7 +446,7 @@ def _set_ticks(axis, locs, labels=None, **kwargs) -> None:
         n = len(axis.get_majorticklocs()) if numticks is None else numticks
         return axis.majorTicks[:1] * n
 
-    if not _one_tick_supported():
+    if not _one_tick_supported() or _ticks_made(axis) > 1:  # Ticks made already: each is styled (matplotlib)
         axis.set_ticks(locs, labels, **kwargs)
         return
     axis.get_major_ticks = one_tick
@@ -441,8 +469,9 @@ def _one_tick_supported() -> bool:
             and hasattr(maxis.Tick, "update_position"))
 
 
+@allow_rasterization
 def _draw_axis(axis, renderer) -> None:
-    """``Axis.draw`` (matplotlib 3.8-3.11) with one Tick per tick group, moved to each location in turn
+    """``Axis.draw`` (matplotlib 3.11) with one Tick per tick group, moved to each location in turn
     (:func:`_one_tick_each`); the tick labels are measured only where an x offset text is placed below them
     (an axis label not placed by :func:`_fit` is placed by matplotlib, from Ticks it makes)."""
     from matplotlib import transforms as mtransforms
@@ -731,10 +760,15 @@ def save_png(fig, path, dpi: int = DPI) -> None:
 
     canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else _canvas_class()(fig)
     fig.set_dpi(dpi)
+    one_tick = []
     for ax in fig.axes:  # the figure is final: no tick objects for the locations outside the view
         _fix_ticks(ax)
-        _one_tick_each(ax)
-    canvas.draw()
+        one_tick += _one_tick_each(ax)
+    try:
+        canvas.draw()
+    finally:  # for this draw only: a caller may style single tick labels and draw the figure again
+        for axis in one_tick:
+            del axis.draw
     rgb = Image.frombytes("RGB", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBX")  # alpha dropped
     img = rgb.quantize(256, method=Image.Quantize.FASTOCTREE)
     img.save(path, format="png", dpi=(dpi, dpi))
