@@ -138,6 +138,7 @@ _PT = 1.0 / 72.0  # in per pt
 
 @functools.lru_cache(maxsize=8)
 def _metrics_renderer(dpi: float, rc_key=()):
+    """A renderer that measures texts at ``dpi``: one per font setting ``rc_key`` (:func:`_measured`)."""
     from matplotlib.backends.backend_agg import RendererAgg
 
     return RendererAgg(8, 8, dpi)
@@ -483,13 +484,12 @@ def _draw_axis(axis, renderer) -> None:
     lo, hi = sorted(axis.get_view_interval())
     interval_t = axis.get_transform().transform([lo, hi])
     tlb1, tlb2 = [], []
-    for kw, locator, formatter, locs, ticks in (
-            (axis._major_tick_kw, axis.get_major_locator(), axis.major.formatter, axis.get_majorticklocs, "majorTicks"),
-            (axis._minor_tick_kw, axis.get_minor_locator(), axis.minor.formatter, axis.get_minorticklocs, "minorTicks")):
-        if not axis._tick_group_visible(kw) or isinstance(locator, NullLocator):
+    for kw, ticker, locs, ticks in ((axis._major_tick_kw, axis.major, axis.get_majorticklocs, "majorTicks"),
+                                    (axis._minor_tick_kw, axis.minor, axis.get_minorticklocs, "minorTicks")):
+        if not axis._tick_group_visible(kw) or isinstance(ticker.locator, NullLocator):
             continue
         locs = locs()
-        labels = formatter.format_ticks(locs)
+        labels = ticker.formatter.format_ticks(locs)
         tick = getattr(axis, ticks)[0]
         measure = axis.axis_name == "x" and axis.major.formatter.get_offset()  # an x offset text: below the labels
         for loc, label in zip(locs, labels):
