@@ -473,9 +473,9 @@ def estimate(spec, mech=None, *, samples: int | None = None, quick: bool = False
             return 0
         if spec.chunk_poses:
             return min(n, spec.chunk_poses)
-        from kinsens.montecarlo.driver import balanced_chunks
+        from kinsens.montecarlo.driver import balanced_chunk_poses
 
-        return -(-n // balanced_chunks(n, rows, 1 if backend == "sequential" else n_workers))
+        return balanced_chunk_poses(n, rows, 1 if backend == "sequential" else n_workers)
 
     P_ws, P_pt = chunk(rows_ws, n_ws), chunk(rows_pt, n_pts)
     parts: dict = {}

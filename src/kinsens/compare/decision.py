@@ -19,6 +19,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from kinsens.compare.ranking import overlapping, rank_correlation, share_set
+
 __all__ = ["AGREE_TAU", "EXACT_MODEL", "REFERENCE_METHODS", "decision_sentences", "exact_model", "group_sentences",
            "reference_method"]
 
@@ -166,8 +168,6 @@ def _linearity_sentence(errors: pd.DataFrame | None, model: str) -> str:
 
 
 def _kendall(a: np.ndarray, b: np.ndarray) -> float:
-    from kinsens.compare.ranking import rank_correlation
-
     return rank_correlation(np.asarray(a, dtype=float), np.asarray(b, dtype=float))[0]
 
 
@@ -235,8 +235,6 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
         if total <= 0:
             continue
         # the vital set's rule (vital_sets.csv): whole groups of tied scores, a prefix of `order`
-        from kinsens.compare.ranking import overlapping, share_set
-
         n_in = int(share_set(order.to_numpy(), share, list(order.index)).sum())
         top = order.head(n_in)
         what = "position" if name == "position" else "orientation"
@@ -265,9 +263,9 @@ def group_sentences(frames: dict, groups, model: str, *, share: float = 0.9, dom
             gs = sub.set_index("source")["score"].abs()
             g_top = list(gs.index[gs >= gs.max() * (1 - 1e-6)])
             ss, cs = st.loc[gs.index], conf.loc[gs.index]
-            s_top = overlapping(ss, cs, ss.idxmax())  # intervals overlapping the largest
-            both = [x for x in g_top if x in s_top]
             lead = ss.idxmax()
+            s_top = overlapping(ss, cs, lead)  # intervals overlapping the largest
+            both = [x for x in g_top if x in s_top]
             if both and lead in both:
                 same = f"both put {_short(sorted(both))} first"
             elif both:  # G's first is not Sobol's largest, only within its intervals

@@ -426,7 +426,7 @@ def _one_tick_each(ax) -> list:
     switched = []
     for axis in (ax.xaxis, ax.yaxis):
         if (type(axis).draw is Axis.draw and "draw" not in axis.__dict__ and _ticks_made(axis) <= 1
-                and len(axis.__dict__.get("minorTicks", ())) <= 1):
+                and _ticks_made(axis, "minorTicks") <= 1):
             axis.draw = functools.partial(_draw_axis, axis)
             switched.append(axis)
     for child in getattr(ax, "child_axes", []):
@@ -434,22 +434,24 @@ def _one_tick_each(ax) -> list:
     return switched
 
 
-def _ticks_made(axis) -> int:
-    """How many major Ticks ``axis`` holds (0 before matplotlib makes the first)."""
-    return len(axis.__dict__.get("majorTicks", ()))
+def _ticks_made(axis, ticks: str = "majorTicks") -> int:
+    """How many Ticks ``axis`` holds in ``ticks`` ("majorTicks" or "minorTicks"; 0 before matplotlib makes the
+    first)."""
+    return len(axis.__dict__.get(ticks, ()))
 
 
 def _set_ticks(axis, locs, labels=None, **kwargs) -> None:
     """``axis.set_ticks(locs, labels, **kwargs)`` without making a Tick per location: matplotlib's own call, with
     the axis' first Tick standing in for every one (:func:`_one_tick_each` draws them from it). ``kwargs``
     style the tick labels, as they would style every Tick."""
+    if not _one_tick_supported() or _ticks_made(axis) > 1:  # Ticks made already: each is styled (matplotlib)
+        axis.set_ticks(locs, labels, **kwargs)
+        return
+
     def one_tick(numticks=None):
         n = len(axis.get_majorticklocs()) if numticks is None else numticks
         return axis.majorTicks[:1] * n
 
-    if not _one_tick_supported() or _ticks_made(axis) > 1:  # Ticks made already: each is styled (matplotlib)
-        axis.set_ticks(locs, labels, **kwargs)
-        return
     axis.get_major_ticks = one_tick
     try:
         axis.set_ticks(locs, labels, **kwargs)

@@ -26,6 +26,7 @@ from kinsens.compare.findings import (
     paper_setting,
     zero_columns,
 )
+from kinsens.compare.ranking import overlapping
 from kinsens.compare.scores import design_statements
 from kinsens.compare.worst import WORST_POSE_RULE, least_likely_clause
 from kinsens.mechanisms.par2 import PAR2
@@ -1146,8 +1147,6 @@ def _shared_top(ctx, model: str, output: str, top1: str) -> list[str]:
     sub = _gsa_joint(ctx, model, "sobol", "ST", output)
     if sub is None:
         return []
-    from kinsens.compare.ranking import overlapping
-
     sub = sub.set_index("source")
     if top1 not in sub.index:
         return []
